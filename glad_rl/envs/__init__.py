@@ -1,0 +1,1 @@
+"""G1 locomotion environment, terrain and physics backends."""

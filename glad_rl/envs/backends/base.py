@@ -1,0 +1,69 @@
+"""The physics-backend protocol: the only place where CPU MuJoCo and MuJoCo-Warp differ.
+
+A backend owns ``num_envs`` copies of one compiled ``mujoco.MjModel`` (robot + terrain hfield)
+and moves raw MuJoCo state; everything derived from it (observations, rewards, terminations,
+contacts read from contact sensors) is shared torch code in the env. All tensors are
+float32, batched over envs on ``backend.device``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import mujoco
+import torch
+
+
+@runtime_checkable
+class PhysicsBackend(Protocol):
+    """Batched MuJoCo physics.
+
+    Attributes:
+        model: the host ``mujoco.MjModel`` every env is a copy of; indices (sensor addresses,
+            body and geom ids) are read from it.
+        num_envs: number of parallel worlds.
+        substeps: physics steps per :meth:`step` call (the decimation under PD control).
+        device: where the state tensors live.
+    """
+
+    model: mujoco.MjModel
+    num_envs: int
+    substeps: int
+    device: torch.device
+
+    @property
+    def qpos(self) -> torch.Tensor:
+        """Generalised positions, (num_envs, nq); free-joint base first (xyz, wxyz quaternion)."""
+        ...
+
+    @property
+    def qvel(self) -> torch.Tensor:
+        """Generalised velocities, (num_envs, nv); base linear velocity in the world frame first."""
+        ...
+
+    @property
+    def sensordata(self) -> torch.Tensor:
+        """All sensor readings after the last step, (num_envs, nsensordata)."""
+        ...
+
+    def step(self, ctrl: torch.Tensor) -> None:
+        """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): actuator targets."""
+        ...
+
+    def set_state(self, env_mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite the state of envs where ``env_mask`` (num_envs,) bool is set.
+
+        ``qpos`` (num_envs, nq) and ``qvel`` (num_envs, nv) rows of other envs are ignored.
+        Masked envs get zero ctrl and warm start, and derived quantities (sensors, poses) are
+        recomputed (``mj_forward``) so :attr:`sensordata` is valid right away. Used for resets
+        and for pushes (a change of base velocity).
+        """
+        ...
+
+    def set_friction(self, friction: torch.Tensor) -> None:
+        """Sliding friction coefficient of every geom, per env: (num_envs,)."""
+        ...
+
+    def set_torso_mass(self, mass_kg: torch.Tensor) -> None:
+        """Mass of the torso body per env, (num_envs,) kg (the randomised value, not an offset)."""
+        ...
