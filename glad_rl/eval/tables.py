@@ -1,0 +1,156 @@
+"""Course-evaluation records and their writers: markdown like the paper's Tables I and II, CSV, JSON."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from glad_rl.eval.attention_metrics import METRIC_NAMES
+
+
+@dataclass
+class CourseRun:
+    """One policy on one course under one seed.
+
+    Attributes:
+        label: row name of the policy, e.g. ``"glad (K=32)"``.
+        course: test-course name, ``"a"``..``"d"``.
+        seed: evaluation seed (terrain instances and simulator randomisation).
+        success: (n_robots,) bool, finish line crossed without a fall or non-foot contact in time.
+        failure_counts: robots per failure cause (``"fell"``, ``"undesired_contact"``, ``"terminated"``,
+            ``"truncated"``, ``"time_limit"``, ``"nan_reset"``); a robot counts once, by its first cause.
+        metrics: attention–foothold metric name -> (n_events,) values over this run's touchdowns
+            (empty when the encoder has no local attention).
+    """
+
+    label: str
+    course: str
+    seed: int
+    success: np.ndarray
+    failure_counts: dict[str, int] = field(default_factory=dict)
+    metrics: dict[str, np.ndarray] = field(default_factory=dict)
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of robots that succeeded, in [0, 1]."""
+        return float(np.mean(self.success)) if len(self.success) else float("nan")
+
+
+def _labels(runs: list[CourseRun]) -> list[str]:
+    return list(dict.fromkeys(r.label for r in runs))
+
+
+def _courses(runs: list[CourseRun]) -> list[str]:
+    return sorted({r.course for r in runs})
+
+
+def success_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """label -> course -> (mean %, std % over seeds, number of seeds).
+
+    The std is the sample standard deviation over seeds (ddof=1; 0 for a single seed).
+    """
+    out: dict[str, dict[str, tuple[float, float, int]]] = {}
+    for label in _labels(runs):
+        out[label] = {}
+        for course in _courses(runs):
+            rates = [100.0 * r.success_rate for r in runs if r.label == label and r.course == course]
+            if rates:
+                std = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+                out[label][course] = (float(np.mean(rates)), std, len(rates))
+    return out
+
+
+def metrics_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """label -> metric -> (mean, std, number of touchdown events), pooled over all courses and seeds.
+
+    Like the paper's Table II: statistics over all touchdown events of the four courses
+    (population std over events). Labels without attention metrics are left out.
+    """
+    out: dict[str, dict[str, tuple[float, float, int]]] = {}
+    for label in _labels(runs):
+        pooled = {m: np.concatenate([r.metrics[m] for r in runs if r.label == label and m in r.metrics] or
+                                    [np.zeros(0)]) for m in METRIC_NAMES}
+        if all(len(v) == 0 for v in pooled.values()):
+            continue
+        out[label] = {m: (float(v.mean()), float(v.std()), len(v)) for m, v in pooled.items()}
+    return out
+
+
+def _pm(mean: float, std: float, digits: int) -> str:
+    if math.isnan(mean):
+        return "n/a"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def success_markdown(runs: list[CourseRun]) -> str:
+    """Table I: mean success rate (%) ± std over seeds, one row per policy, one column per course."""
+    summary, courses = success_summary(runs), _courses(runs)
+    lines = ["| Method | " + " | ".join(courses) + " |", "|---" * (len(courses) + 1) + "|"]
+    for label, per_course in summary.items():
+        cells = [_pm(*per_course[c][:2], 2) if c in per_course else "–" for c in courses]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+_METRIC_HEADERS = {"D_attn": "D_attn (m) ↓", "D_peak": "D_peak (m) ↓", "A_peak": "A_peak ↑", "H": "H ↓",
+                   "N_eq": "N_eq ↓"}
+_METRIC_DIGITS = {"D_attn": 3, "D_peak": 3, "A_peak": 3, "H": 3, "N_eq": 2}
+
+
+def metrics_markdown(runs: list[CourseRun]) -> str:
+    """Table II: attention–foothold metrics, mean ± std over all touchdown events."""
+    summary = metrics_summary(runs)
+    header = ["Method", *(_METRIC_HEADERS[m] for m in METRIC_NAMES), "touchdowns"]
+    lines = ["| " + " | ".join(header) + " |", "|---" * len(header) + "|"]
+    for label, per_metric in summary.items():
+        cells = [_pm(*per_metric[m][:2], _METRIC_DIGITS[m]) for m in METRIC_NAMES]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {per_metric[METRIC_NAMES[0]][2]} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_tables(runs: list[CourseRun], out_dir: str | Path, meta: dict | None = None) -> dict[str, Path]:
+    """Write ``success.md``, ``attention.md``, ``success.csv`` (one row per run), ``attention.csv`` and
+    ``results.json`` (summaries, per-run records and ``meta``, e.g. the protocol) under ``out_dir``.
+
+    Returns the paths written, by name.
+    """
+    if not runs:
+        raise ValueError("no course runs to write")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {name: out / name for name in
+             ("success.md", "attention.md", "success.csv", "attention.csv", "results.json")}
+    paths["success.md"].write_text("Success rate (%), mean ± std over seeds\n\n" + success_markdown(runs))
+    paths["attention.md"].write_text("Attention–foothold metrics over all touchdown events\n\n"
+                                     + metrics_markdown(runs))
+    causes = sorted({c for r in runs for c in r.failure_counts})
+    with paths["success.csv"].open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "course", "seed", "robots", "successes", "success_rate", *causes])
+        for r in runs:
+            w.writerow([r.label, r.course, r.seed, len(r.success), int(np.sum(r.success)),
+                        f"{r.success_rate:.6f}", *(r.failure_counts.get(c, 0) for c in causes)])
+    metrics = metrics_summary(runs)
+    with paths["attention.csv"].open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "metric", "mean", "std", "events"])
+        for label, per_metric in metrics.items():
+            for m, (mean, std, n) in per_metric.items():
+                w.writerow([label, m, f"{mean:.6f}", f"{std:.6f}", n])
+    record = {
+        "meta": meta or {},
+        "success": {lab: {c: {"mean_pct": m, "std_pct": s, "seeds": n} for c, (m, s, n) in per.items()}
+                    for lab, per in success_summary(runs).items()},
+        "attention": {lab: {k: {"mean": m, "std": s, "events": n} for k, (m, s, n) in per.items()}
+                      for lab, per in metrics.items()},
+        "runs": [{"label": r.label, "course": r.course, "seed": r.seed, "robots": len(r.success),
+                  "successes": int(np.sum(r.success)), "failure_counts": r.failure_counts,
+                  "touchdowns": int(len(next(iter(r.metrics.values()), [])))} for r in runs],
+    }
+    paths["results.json"].write_text(json.dumps(record, indent=2))
+    return paths
