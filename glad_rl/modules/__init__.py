@@ -1,0 +1,37 @@
+"""Terrain encoders (GLAD, AME, AME-GC and the GLAD ablations) and the PPO actor-critic graph."""
+
+from glad_rl.modules.actor_critic import (
+    MLP_HIDDEN,
+    CriticNet,
+    make_actor_critic,
+    terrain_encoder_module,
+    update_batchnorm_stats,
+)
+from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
+from glad_rl.modules.encoders import (
+    ENCODERS,
+    AMEEncoder,
+    AMEGCEncoder,
+    GLADEncoder,
+    TerrainEncoder,
+    make_encoder,
+)
+from glad_rl.modules.feature_cnn import FeatureCNN
+
+__all__ = [
+    "AMEEncoder",
+    "AMEGCEncoder",
+    "CriticNet",
+    "ENCODERS",
+    "FeatureCNN",
+    "GLADEncoder",
+    "MLP_HIDDEN",
+    "OneQueryAttention",
+    "TerrainEncoder",
+    "make_actor_critic",
+    "make_encoder",
+    "sample_gumbel",
+    "straight_through_topk",
+    "terrain_encoder_module",
+    "update_batchnorm_stats",
+]

@@ -1,0 +1,165 @@
+"""Actor-critic graph: a shared terrain encoder feeding separate actor and critic ELU MLPs.
+
+PPO consistency (the importance ratio is exactly 1 before the first gradient step):
+
+- **Gumbel noise.** In training mode GLAD's top-K uses Gumbel-perturbed scores. The encoder's
+  TensorDictModule writes the noise it used to ``gumbel_noise_key`` (actor) / ``critic_gumbel_noise_key``
+  (critic), shape ``(*batch, N)``, and *re-uses* that entry whenever it is already present. The rollout
+  therefore stores its draw next to the action, and ``ClipPPOLoss``'s re-run of the actor (and GAE's / the
+  value loss's re-run of the critic) sees the identical selection. torchrl's ``step_mdp`` does not carry
+  these entries to the next step (they are not in the env's specs), so every step draws fresh noise. Keep
+  the modules in ``train()`` for both rollout and update; ``eval()`` gives deterministic hard top-K.
+- **BatchNorm.** :class:`FeatureCNN`'s BN layers always normalise with running statistics, so rollout and
+  loss compute the same function. The statistics track the data through :func:`update_batchnorm_stats`,
+  a no-grad forward with batch statistics: call it once per PPO iteration *after* the epochs on the
+  collected batch (before it, and the loss would no longer match the rollout).
+
+Other choices: action distribution ``IndependentNormal`` with a learned state-independent std
+(``exp`` of a parameter initialised to 0, i.e. std 1 as rsl_rl's ``init_noise_std=1.0``); the policy and
+value MLPs read ``concat(proprio, terrain_embedding)``.
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
+from torch import nn
+from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
+
+from glad_rl.modules.encoders import ENCODERS, TerrainEncoder, make_encoder
+from glad_rl.modules.feature_cnn import FeatureCNN
+
+MLP_HIDDEN = (512, 256, 128)
+"""Actor and critic hidden sizes, ELU (paper, "Network Hyperparameters")."""
+
+
+def terrain_encoder_module(
+    encoder: TerrainEncoder,
+    map_key="height_map",
+    proprio_key="proprio",
+    out_key="terrain_embedding",
+    gumbel_noise_key="gumbel_noise",
+) -> TensorDictModule:
+    """Wrap ``encoder`` as a TensorDictModule reading ``map_key``, ``proprio_key`` and writing ``out_key``.
+
+    Encoders that draw Gumbel noise also read ``gumbel_noise_key`` when present (``strict=False``: absent
+    means draw fresh) and write the noise used back to it.
+    """
+    if encoder.uses_gumbel:
+        return TensorDictModule(
+            encoder,
+            in_keys=[map_key, proprio_key, gumbel_noise_key],
+            out_keys=[out_key, gumbel_noise_key],
+            method="encode",
+        )
+    return TensorDictModule(encoder, in_keys=[map_key, proprio_key], out_keys=[out_key])
+
+
+class CriticNet(nn.Module):
+    """Value network: terrain encoder + ELU MLP over ``concat(proprio, embedding)`` -> value (..., 1).
+
+    With a Gumbel encoder ``forward(map, proprio, noise)`` returns ``(value, noise_used)``, else ``value``.
+    """
+
+    def __init__(self, encoder: TerrainEncoder, mlp: nn.Module) -> None:
+        super().__init__()
+        self.encoder = encoder
+        self.mlp = mlp
+
+    def forward(
+        self, height_map: torch.Tensor, proprio: torch.Tensor, gumbel_noise: torch.Tensor | None = None
+    ):
+        if not self.encoder.uses_gumbel:
+            return self.mlp(proprio, self.encoder(height_map, proprio))
+        embedding, noise = self.encoder.encode(height_map, proprio, gumbel_noise)
+        return self.mlp(proprio, embedding), noise
+
+
+def make_actor_critic(
+    encoder: str = "glad",
+    actor_proprio_dim: int = 96,
+    critic_proprio_dim: int = 99,
+    action_dim: int = 29,
+    *,
+    proprio_key="proprio",
+    map_key="height_map",
+    critic_proprio_key="critic_proprio",
+    critic_map_key="critic_height_map",
+    action_key="action",
+    embedding_key="terrain_embedding",
+    gumbel_noise_key="gumbel_noise",
+    critic_gumbel_noise_key="critic_gumbel_noise",
+    value_key="state_value",
+    seed: int = 42,
+    device: torch.device | str | None = None,
+    **encoder_kwargs,
+) -> tuple[ProbabilisticActor, ValueOperator]:
+    """Build the PPO actor and critic around one shared terrain encoder.
+
+    Actor: ``map_key`` (..., 33, 21, 3), ``proprio_key`` (..., 96) -> ``embedding_key``, ``"loc"``,
+    ``"scale"``, ``action_key`` (..., 29) and its log-probability (``return_log_prob=True``). Critic:
+    ``critic_map_key``, ``critic_proprio_key`` (..., 99) -> ``value_key`` (..., 1). Both share the CNN and
+    attention (one set of parameters); each has its own proprioceptive projection and ELU MLP
+    [512, 256, 128] (paper, "Network Hyperparameters").
+
+    Args:
+        encoder: one of :data:`ENCODERS` (glad, ame, ame_gc, glad_no_global, glad_no_local).
+        seed: seeds parameter initialisation (under a forked RNG, global state untouched) and the Gumbel
+            generator (paper: seed 42 for everything).
+        encoder_kwargs: forwarded to the encoder constructor (e.g. ``k``, ``num_heads``, ``embed_dim``).
+    """
+    if encoder not in ENCODERS:
+        raise ValueError(f"unknown encoder {encoder!r}; valid: {sorted(ENCODERS)}")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        actor_encoder = make_encoder(encoder, actor_proprio_dim, seed=seed, **encoder_kwargs)
+        critic_encoder = actor_encoder.with_proprio_dim(critic_proprio_dim)
+        emb = actor_encoder.output_dim
+        policy_mlp = MLP(
+            actor_proprio_dim + emb, action_dim, num_cells=list(MLP_HIDDEN), activation_class=nn.ELU
+        )
+        value_mlp = MLP(critic_proprio_dim + emb, 1, num_cells=list(MLP_HIDDEN), activation_class=nn.ELU)
+        scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=0.0)
+    backbone = TensorDictSequential(
+        terrain_encoder_module(actor_encoder, map_key, proprio_key, embedding_key, gumbel_noise_key),
+        TensorDictModule(policy_mlp, in_keys=[proprio_key, embedding_key], out_keys=["loc"]),
+        TensorDictModule(scale, in_keys=["loc"], out_keys=["loc", "scale"]),
+    )
+    actor = ProbabilisticActor(
+        backbone,
+        in_keys=["loc", "scale"],
+        out_keys=[action_key],
+        distribution_class=IndependentNormal,
+        return_log_prob=True,
+    )
+    critic_in = [critic_map_key, critic_proprio_key]
+    critic_out = [value_key]
+    if critic_encoder.uses_gumbel:
+        critic_in.append(critic_gumbel_noise_key)
+        critic_out.append(critic_gumbel_noise_key)
+    critic = ValueOperator(CriticNet(critic_encoder, value_mlp), in_keys=critic_in, out_keys=critic_out)
+    if device is not None:
+        actor.to(device)
+        critic.to(device)
+    return actor, critic
+
+
+def update_batchnorm_stats(
+    module: nn.Module, height_map: torch.Tensor, max_samples: int | None = 16384
+) -> None:
+    """Momentum-update the BN running statistics of every :class:`FeatureCNN` inside ``module``.
+
+    ``height_map`` (..., L, W, 3) is flattened over its leading dims; at most ``max_samples`` evenly strided
+    samples are used (None: all). Call once per PPO iteration, after the update epochs (see module doc).
+    """
+    if max_samples is not None and max_samples < 1:
+        raise ValueError(f"max_samples must be >= 1 or None, got {max_samples}")
+    cnns = {id(m): m for m in module.modules() if isinstance(m, FeatureCNN)}
+    if not cnns:
+        raise ValueError(f"{type(module).__name__} contains no FeatureCNN")
+    flat = height_map.reshape(-1, *height_map.shape[-3:])
+    if max_samples is not None and flat.shape[0] > max_samples:
+        step = flat.shape[0] // max_samples
+        flat = flat[::step][:max_samples]
+    for cnn in cnns.values():
+        cnn.update_running_stats(flat)

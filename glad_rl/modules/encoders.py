@@ -1,0 +1,314 @@
+"""Terrain encoders: GLAD (paper, "Global-Local Terrain Encoding"), its two ablations, AME and AME-GC.
+
+Every encoder maps an elevation map ``(..., 33, 21, 3)`` and a proprioceptive vector ``(..., P)`` to a
+terrain embedding ``(..., output_dim)``; ``forward(map, proprio, return_attention=False)`` optionally also
+returns a dict of attention internals. Corresponding components are identical across encoders (paper,
+"Baselines and Ablations"): the same :class:`FeatureCNN`, a linear proprioceptive projection to D, and the
+same :class:`OneQueryAttention` (16 heads, standard output projection, no dropout/norm/residual).
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+
+import torch
+from torch import nn
+
+from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
+from glad_rl.modules.feature_cnn import FeatureCNN
+from glad_rl.modules.validation import check_proprio
+
+
+class TerrainEncoder(nn.Module):
+    """Base class: the CNN, the proprioceptive projection, input checks and the Gumbel generator.
+
+    Attributes:
+        cnn: the :class:`FeatureCNN`; ``cnn.feature_xy`` (N, 2) gives the features' nominal base-frame xy.
+        proprio_proj: ``Linear(proprio_dim, D)`` without activation (paper, "Network Hyperparameters"),
+            or None when the encoder never reads the proprioception.
+        output_dim: size of the terrain embedding.
+        uses_gumbel: whether ``forward`` draws Gumbel noise in training mode.
+    """
+
+    uses_gumbel = False
+
+    def __init__(self, proprio_dim: int, cnn: FeatureCNN, uses_proprio: bool = True, seed: int = 0) -> None:
+        super().__init__()
+        if proprio_dim < 1:
+            raise ValueError(f"proprio_dim must be >= 1, got {proprio_dim}")
+        self.proprio_dim = proprio_dim
+        self.embed_dim = cnn.embed_dim
+        self.cnn = cnn
+        self.proprio_proj = nn.Linear(proprio_dim, self.embed_dim) if uses_proprio else None
+        self.seed = seed
+        self._generators: dict[torch.device, torch.Generator] = {}
+
+    @property
+    def num_features(self) -> int:
+        return self.cnn.num_features
+
+    def with_proprio_dim(self, proprio_dim: int) -> TerrainEncoder:
+        """A twin that shares every terrain module (CNN, scores, query, attention) but owns a fresh
+        ``Linear(proprio_dim, D)`` projection: how actor (96) and critic (99) share one encoder."""
+        twin = copy.copy(self)
+        twin._parameters = dict(self._parameters)
+        twin._buffers = dict(self._buffers)
+        twin._modules = dict(self._modules)
+        twin.proprio_dim = proprio_dim
+        if self.proprio_proj is not None:
+            ref = self.proprio_proj.weight
+            twin.proprio_proj = nn.Linear(proprio_dim, self.embed_dim, device=ref.device, dtype=ref.dtype)
+        return twin
+
+    def draw_gumbel(self, batch_shape: torch.Size, device: torch.device) -> torch.Tensor:
+        """Gumbel(0, 1) noise ``(*batch_shape, N)`` from this encoder's seeded per-device generator."""
+        device = torch.device(device)
+        gen = self._generators.get(device)
+        if gen is None:
+            gen = torch.Generator(device=device)
+            gen.manual_seed(self.seed)
+            self._generators[device] = gen
+        return sample_gumbel((*batch_shape, self.num_features), gen, device)
+
+    def _features(self, height_map: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flattened CNN features (B, N, D) and proprio (B, P); checks shapes."""
+        feats = self.cnn(height_map)
+        check_proprio(proprio, self.proprio_dim, height_map.shape[:-3])
+        return feats.reshape(-1, *feats.shape[-2:]), proprio.reshape(-1, self.proprio_dim)
+
+    @staticmethod
+    def _unflatten(lead: torch.Size, out: torch.Tensor, attention: dict[str, torch.Tensor] | None):
+        out = out.reshape(*lead, out.shape[-1])
+        if attention is None:
+            return out
+        return out, {key: val.reshape(*lead, *val.shape[1:]) for key, val in attention.items()}
+
+
+class GLADEncoder(TerrainEncoder):
+    """GLAD: global attention pooling + Gumbel top-K saliency sparsification + state-conditioned MHA.
+
+    Paper, "Global-Local Attention Decomposition", with the defaults of "Network Hyperparameters":
+    D = 64, K = 32 retained features, 16 heads, straight-through softmax temperature tau = 1.
+
+    - global branch: ``u_i = v.k_i + b_u``, ``beta = softmax_N(u)``, ``c = sum_i beta_i k_i`` (D).
+    - local branch: ``s_i = w.k_i + b_s``; in training mode the top-K of ``s + g`` (Gumbel noise g) with
+      straight-through softmax weights (value 1, gradient of ``softmax(s + g)``); in eval mode hard top-K
+      of ``s``. Query ``q = Linear(concat(c, Linear(proprio)))``; MHA over the K kept features -> ``f`` (D).
+    - output ``concat(c, f)`` (2D).
+
+    Ablations (paper, "Baselines and Ablations"):
+    - ``global_branch=False`` ("GLAD w/o global attention"): no pooling, no c; keeps the saliency top-K and
+      the MHA with query ``Linear(Linear(proprio))``; outputs ``f`` (D).
+    - ``local_branch=False`` ("GLAD w/o local attention"): no saliency, top-K, query or MHA (and no
+      proprioceptive projection); outputs ``c`` (D). The policy still sees the proprioception directly.
+
+    Args:
+        proprio_dim: proprioceptive input size (96 actor, 99 critic).
+        embed_dim, k, num_heads: D, K and heads (paper: 64, 32, 16). ``k`` may be changed after training.
+        tau: straight-through softmax temperature (paper: 1).
+        map_shape, resolution, map_center_xy: map layout, passed to :class:`FeatureCNN`.
+        seed: seed of the Gumbel-noise generator.
+    """
+
+    def __init__(
+        self,
+        proprio_dim: int,
+        embed_dim: int = 64,
+        k: int = 32,
+        num_heads: int = 16,
+        global_branch: bool = True,
+        local_branch: bool = True,
+        tau: float = 1.0,
+        map_shape: tuple[int, int] = (33, 21),
+        resolution: float = 0.05,
+        map_center_xy: tuple[float, float] = (0.0, 0.0),
+        seed: int = 0,
+    ) -> None:
+        if not (global_branch or local_branch):
+            raise ValueError("GLADEncoder needs at least one of global_branch / local_branch")
+        cnn = FeatureCNN(3, map_shape, 16, embed_dim, 2, resolution, map_center_xy)
+        super().__init__(proprio_dim, cnn, uses_proprio=local_branch, seed=seed)
+        self.global_branch = global_branch
+        self.local_branch = local_branch
+        self.uses_gumbel = local_branch
+        self.tau = tau
+        self.global_logit = nn.Linear(embed_dim, 1) if global_branch else None
+        if local_branch:
+            self.saliency = nn.Linear(embed_dim, 1)
+            self.query = nn.Linear(2 * embed_dim if global_branch else embed_dim, embed_dim)
+            self.attention = OneQueryAttention(embed_dim, num_heads)
+            self.k = k
+        self.output_dim = embed_dim * (int(global_branch) + int(local_branch))
+
+    @property
+    def k(self) -> int:
+        return self._k
+
+    @k.setter
+    def k(self, value: int) -> None:
+        if not 1 <= value <= self.num_features:
+            raise ValueError(f"K={value} must satisfy 1 <= K <= N={self.num_features}")
+        self._k = int(value)
+
+    def forward(
+        self,
+        height_map: torch.Tensor,
+        proprio: torch.Tensor,
+        return_attention: bool = False,
+        gumbel_noise: torch.Tensor | None = None,
+    ):
+        """``(..., L, W, 3)``, ``(..., P)`` -> embedding ``(..., output_dim)`` [, attention dict].
+
+        ``gumbel_noise`` (..., N): the perturbation to use in training mode; drawn from the encoder's
+        generator when None. Ignored in eval mode (hard top-K). Attention dict: ``"global_weights"``
+        (..., N) if the global branch exists; ``"local_indices"`` (..., K) int64 and ``"local_weights"``
+        (..., K, MHA weights averaged over heads) if the local branch exists.
+        """
+        out, attention, _ = self._run(height_map, proprio, gumbel_noise, return_attention)
+        return self._unflatten(height_map.shape[:-3], out, attention)
+
+    def encode(self, height_map, proprio, gumbel_noise=None):
+        """Embedding and the Gumbel noise actually used ``(..., N)`` (zeros in eval mode), for storage in
+        the rollout so a later re-run reproduces the same selection."""
+        lead = height_map.shape[:-3]
+        out, _, noise = self._run(height_map, proprio, gumbel_noise, False)
+        if noise is None:
+            noise = torch.zeros(*lead, self.num_features, device=height_map.device)
+        return out.reshape(*lead, self.output_dim), noise.reshape(*lead, self.num_features)
+
+    def _run(self, height_map, proprio, gumbel_noise, return_attention):
+        lead = height_map.shape[:-3]
+        feats, proprio = self._features(height_map, proprio)
+        attention = {} if return_attention else None
+        parts = []
+        if self.global_branch:
+            beta = torch.softmax(self.global_logit(feats).squeeze(-1).float(), dim=-1).to(feats.dtype)
+            context = torch.einsum("bn,bnd->bd", beta, feats)
+            parts.append(context)
+            if return_attention:
+                attention["global_weights"] = beta
+        noise = None
+        if self.local_branch:
+            if self.training:
+                noise = self.draw_gumbel(lead, feats.device) if gumbel_noise is None else gumbel_noise
+                noise = noise.reshape(-1, self.num_features)
+            scores = self.saliency(feats).squeeze(-1)
+            indices, st_weights = straight_through_topk(scores, self.k, noise, self.tau)
+            kept = feats.gather(1, indices.unsqueeze(-1).expand(-1, -1, feats.shape[-1]))
+            kept = kept * st_weights.unsqueeze(-1)
+            query_in = self.proprio_proj(proprio)
+            if self.global_branch:
+                query_in = torch.cat([context, query_in], dim=-1)
+            local, weights = self.attention(self.query(query_in), kept)
+            parts.append(local)
+            if return_attention:
+                attention["local_indices"] = indices
+                attention["local_weights"] = weights
+        out = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+        return out, attention, noise
+
+
+class AMEEncoder(TerrainEncoder):
+    """AME baseline (He et al. 2025, as the GLAD paper describes it in "Global-Local Terrain Encoding"
+    and "Baselines and Ablations"): state-conditioned MHA over *all* N local features.
+
+    Per the GLAD paper, AME convolves only the heights and keeps a one-to-one feature/scan-point
+    correspondence; the original 3D coordinates are then concatenated to the CNN output. Defaults follow
+    that: ``stride=1`` (N = 33 x 21 = 693), ``convolve_coordinates=False`` (1 input channel, xyz concatenated
+    and mapped back to D by a linear layer). ``stride=2, convolve_coordinates=True`` gives GLAD's CNN
+    (N = 187). Everything else matches GLAD: same conv widths, ReLU + BN, D = 64, 16 heads, query =
+    ``Linear(Linear(proprio))``. Output: ``f`` (D).
+    """
+
+    def __init__(
+        self,
+        proprio_dim: int,
+        embed_dim: int = 64,
+        num_heads: int = 16,
+        stride: int = 1,
+        convolve_coordinates: bool = False,
+        map_shape: tuple[int, int] = (33, 21),
+        resolution: float = 0.05,
+        map_center_xy: tuple[float, float] = (0.0, 0.0),
+        seed: int = 0,
+    ) -> None:
+        in_channels = 3 if convolve_coordinates else 1
+        cnn = FeatureCNN(in_channels, map_shape, 16, embed_dim, stride, resolution, map_center_xy)
+        super().__init__(proprio_dim, cnn, seed=seed)
+        self.position_proj = None if convolve_coordinates else nn.Linear(embed_dim + 3, embed_dim)
+        self.query = nn.Linear(self._query_in_dim(), embed_dim)
+        self.attention = OneQueryAttention(embed_dim, num_heads)
+        self.output_dim = embed_dim
+
+    def _query_in_dim(self) -> int:
+        return self.embed_dim
+
+    def _local_features(self, height_map, proprio):
+        feats, proprio = self._features(height_map, proprio)
+        if self.position_proj is not None:
+            points = self.cnn.cell_points(height_map).reshape(feats.shape[0], -1, 3).to(feats.dtype)
+            feats = self.position_proj(torch.cat([feats, points], dim=-1))
+        return feats, proprio
+
+    def forward(self, height_map: torch.Tensor, proprio: torch.Tensor, return_attention: bool = False):
+        """``(..., L, W, 3)``, ``(..., P)`` -> ``f`` (..., D) [, {"local_indices" (..., N) = arange(N),
+        "local_weights" (..., N)}]."""
+        feats, proprio = self._local_features(height_map, proprio)
+        out, weights = self.attention(self.query(self.proprio_proj(proprio)), feats)
+        return self._unflatten(height_map.shape[:-3], out, self._attention_dict(weights, return_attention))
+
+    def _attention_dict(self, weights, return_attention):
+        if not return_attention:
+            return None
+        indices = torch.arange(weights.shape[-1], device=weights.device).expand(weights.shape[0], -1)
+        return {"local_indices": indices, "local_weights": weights}
+
+
+class AMEGCEncoder(AMEEncoder):
+    """AME-GC baseline (AME-2's global context, Zhang et al. 2026, as adapted in the GLAD paper):
+    AME plus an ELU MLP [256, 128] over every feature followed by max pooling over N; the pooled global
+    feature g (128) is concatenated to the query input and to the output, which is ``concat(f, g)``
+    (D + 128). Same CNN/attention defaults as :class:`AMEEncoder`.
+    """
+
+    def __init__(
+        self, proprio_dim: int, *args, global_hidden: tuple[int, ...] = (256, 128), **kwargs
+    ) -> None:
+        self._global_dim = global_hidden[-1]
+        super().__init__(proprio_dim, *args, **kwargs)
+        layers, width = [], self.embed_dim
+        for hidden in global_hidden:
+            layers += [nn.Linear(width, hidden), nn.ELU()]
+            width = hidden
+        self.global_mlp = nn.Sequential(*layers)
+        self.output_dim = self.embed_dim + self._global_dim
+
+    def _query_in_dim(self) -> int:
+        return self.embed_dim + self._global_dim
+
+    def forward(self, height_map: torch.Tensor, proprio: torch.Tensor, return_attention: bool = False):
+        """``(..., L, W, 3)``, ``(..., P)`` -> ``concat(f, g)`` (..., D + 128) [, attention dict as AME]."""
+        feats, proprio = self._local_features(height_map, proprio)
+        glob = self.global_mlp(feats).amax(dim=1)
+        query = self.query(torch.cat([self.proprio_proj(proprio), glob], dim=-1))
+        out, weights = self.attention(query, feats)
+        out = torch.cat([out, glob.to(out.dtype)], dim=-1)
+        return self._unflatten(height_map.shape[:-3], out, self._attention_dict(weights, return_attention))
+
+
+ENCODERS = {
+    "glad": GLADEncoder,
+    "ame": AMEEncoder,
+    "ame_gc": AMEGCEncoder,
+    "glad_no_global": functools.partial(GLADEncoder, global_branch=False),
+    "glad_no_local": functools.partial(GLADEncoder, local_branch=False),
+}
+"""Encoder name -> constructor ``(proprio_dim, **kwargs) -> TerrainEncoder``."""
+
+
+def make_encoder(name: str, proprio_dim: int, **kwargs) -> TerrainEncoder:
+    """Build the encoder ``name`` (one of :data:`ENCODERS`); unknown names raise a ValueError."""
+    if name not in ENCODERS:
+        raise ValueError(f"unknown encoder {name!r}; valid: {sorted(ENCODERS)}")
+    return ENCODERS[name](proprio_dim, **kwargs)

@@ -1,0 +1,24 @@
+"""Input checks shared by the terrain encoders (bad input raises a ValueError naming the value)."""
+
+from __future__ import annotations
+
+import torch
+
+
+def check_map(height_map: torch.Tensor, map_shape: tuple[int, int]) -> None:
+    """Raise ValueError unless ``height_map`` is ``(..., L, W, 3)`` with ``(L, W) == map_shape``."""
+    expected = (*map_shape, 3)
+    if height_map.dim() < 4 or tuple(height_map.shape[-3:]) != expected:
+        raise ValueError(
+            f"height map must have shape (batch..., {expected[0]}, {expected[1]}, 3), "
+            f"got {tuple(height_map.shape)}"
+        )
+
+
+def check_proprio(proprio: torch.Tensor, proprio_dim: int, batch_shape: torch.Size) -> None:
+    """Raise ValueError unless ``proprio`` is ``(*batch_shape, proprio_dim)``."""
+    if tuple(proprio.shape) != (*batch_shape, proprio_dim):
+        raise ValueError(
+            f"proprio must have shape {(*batch_shape, proprio_dim)} to match the map, "
+            f"got {tuple(proprio.shape)}"
+        )
