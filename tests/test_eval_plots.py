@@ -1,0 +1,25 @@
+import numpy as np
+import pytest
+import torch
+
+from glad_rl.eval.plots import AttentionPanel, panel_from_attention, plot_attention
+from glad_rl.modules import GLADEncoder
+
+
+def test_plot_attention_from_a_fresh_encoder(tmp_path):
+    enc = GLADEncoder(96).eval()
+    g = torch.Generator().manual_seed(0)
+    xs = torch.linspace(-0.8, 0.8, 33)[:, None].expand(33, 21)
+    ys = torch.linspace(-0.5, 0.5, 21)[None, :].expand(33, 21)
+    z = torch.where(xs > 0.3, -0.6, -0.75)  # a step up ahead of the robot
+    height_map = torch.stack([xs, ys, z], -1)[None]
+    _, att = enc(height_map, torch.randn(1, 96, generator=g), return_attention=True)
+    cell_xy = enc.cnn.cell_points(height_map)[0, :, :2]
+    panels = [panel_from_attention("step", height_map[0], cell_xy, {k: v[0] for k, v in att.items()},
+                                   torch.tensor([[0.1, 0.12], [-0.05, -0.12]])),
+              AttentionPanel("global only", height_map[0].numpy(), cell_xy.numpy(),
+                             global_weights=np.full(187, 1 / 187))]
+    path = plot_attention(panels, tmp_path / "fig" / "attention.png", columns=2)
+    assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="no attention panels"):
+        plot_attention([], tmp_path / "x.png")

@@ -1,0 +1,127 @@
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from glad_rl.eval.attention_metrics import attention_metrics
+from glad_rl.eval.courses import (
+    FAILURE_CAUSES,
+    EvalConfig,
+    _judge,
+    default_time_limit,
+    quat_rotate_inverse,
+    touchdown_metrics,
+    yaw_frame_quat,
+)
+from glad_rl.eval.recorder import AttentionProbe
+from glad_rl.modules import make_actor_critic
+
+
+def _yaw_quat(yaw):
+    yaw = torch.as_tensor(yaw, dtype=torch.float32)
+    z = torch.zeros_like(yaw)
+    return torch.stack([torch.cos(yaw / 2), z, z, torch.sin(yaw / 2)], -1)
+
+
+def test_time_limits_and_config_validation():
+    assert default_time_limit("a") == 20.0 and default_time_limit("d") == 25.0
+    with pytest.raises(ValueError, match="'e'"):
+        default_time_limit("e")
+    with pytest.raises(ValueError, match="'x'"):
+        EvalConfig(courses=("a", "x")).validate()
+    with pytest.raises(ValueError, match="hole fraction"):
+        EvalConfig(hole_fraction=1.0).validate()
+
+
+def test_quaternion_helpers():
+    q = _yaw_quat([math.pi / 2, 0.3])
+    v = torch.tensor([[1.0, 0.0, 0.0], [1.0, 2.0, 3.0]])
+    out = quat_rotate_inverse(q, v)
+    torch.testing.assert_close(out[0], torch.tensor([0.0, -1.0, 0.0]), atol=1e-6, rtol=0)  # world x = base -y
+    c, s = math.cos(0.3), math.sin(0.3)
+    torch.testing.assert_close(out[1], torch.tensor([c * 1 + s * 2, -s * 1 + c * 2, 3.0]))
+    # a pitched + yawed base: the heading frame keeps only the yaw
+    pitch = torch.tensor([[math.cos(0.2), 0.0, math.sin(0.2), 0.0]])
+    yawed = _yaw_quat([0.7])
+    w1, x1, y1, z1 = yawed.unbind(-1)
+    w2, x2, y2, z2 = pitch.unbind(-1)
+    prod = torch.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
+    torch.testing.assert_close(yaw_frame_quat(prod), yawed, atol=1e-6, rtol=0)
+
+
+def test_judge_uses_finish_line_and_first_failure():
+    n = 5
+    finish = torch.full((n,), 10.0)
+    active = torch.ones(n, dtype=torch.bool)
+    success = torch.zeros(n, dtype=torch.bool)
+    cause = torch.full((n,), -1)
+    false = torch.zeros(n, 1, dtype=torch.bool)
+
+    def step(x, fell=None, contact=None, truncated=None):
+        return TensorDict({"base_pos_w": torch.tensor([[xi, 0.0, 0.8] for xi in x]),
+                           "fell": false if fell is None else torch.tensor(fell)[:, None],
+                           "undesired_contact": false if contact is None else torch.tensor(contact)[:, None],
+                           "truncated": false if truncated is None else torch.tensor(truncated)[:, None]},
+                          [n])
+
+    # robot 0 crosses; robot 1 falls while crossing (fails); robot 2 has a non-foot contact;
+    # robot 3 is truncated (episode length) before the line: a failure; robot 4 keeps walking
+    _judge(step([10.2, 10.1, 3.0, 4.0, 5.0], fell=[False, True, False, False, False],
+                contact=[False, False, True, False, False], truncated=[False, False, False, True, False]),
+           finish, active, success, cause)
+    assert success.tolist() == [True, False, False, False, False]
+    assert active.tolist() == [False, False, False, False, True]
+    assert [FAILURE_CAUSES[c] if c >= 0 else None for c in cause.tolist()] == [
+        None, "fell", "undesired_contact", "truncated", None]
+    # a decided robot stays decided: robot 1 "crossing" again after its reset counts for nothing
+    _judge(step([0.0, 11.0, 0.0, 0.0, 9.99]), finish, active, success, cause)
+    assert success.tolist() == [True, False, False, False, False] and active[4]
+    _judge(step([0.0, 0.0, 0.0, 0.0, 10.0]), finish, active, success, cause)
+    assert success.tolist() == [True, False, False, False, True] and not active.any()
+
+
+def test_touchdown_metrics_gathers_local_features_per_foot():
+    g = torch.Generator().manual_seed(0)
+    b, n, k = 4, 187, 32
+    cell_xy = torch.randn(b, n, 2, generator=g)
+    idx = torch.stack([torch.randperm(n, generator=g)[:k] for _ in range(b)])
+    w = torch.softmax(torch.randn(b, k, generator=g), -1)
+    feet = torch.randn(b, 2, 2, generator=g)
+    touchdown = torch.tensor([[True, False], [True, True], [False, False], [False, True]])
+    active = torch.tensor([True, True, True, False])
+    out = touchdown_metrics({"local_indices": idx, "local_weights": w}, cell_xy, touchdown, feet, active)
+    assert out["H"].shape == (3,)  # left of robots 0, 1, right of robot 1 (robot 3 inactive)
+    ref = attention_metrics(w[[0, 1, 1]], torch.stack([cell_xy[i, idx[i]] for i in (0, 1, 1)]),
+                            feet[[0, 1, 1], [0, 0, 1]])
+    for key, val in ref.items():
+        torch.testing.assert_close(out[key], val)
+    # AME-style: weights over all N features, no gather needed
+    full = torch.softmax(torch.randn(b, n, generator=g), -1)
+    out = touchdown_metrics({"local_weights": full}, cell_xy, touchdown, feet, active)
+    ref = attention_metrics(full[:1], cell_xy[:1], feet[:1, 0])
+    torch.testing.assert_close(out["D_attn"][0], ref["D_attn"][0])
+
+
+@pytest.mark.parametrize("encoder", ["glad", "ame", "glad_no_local"])
+def test_probe_finds_the_actor_encoder_and_its_keys(encoder):
+    actor, critic = make_actor_critic(encoder=encoder)
+    probe = AttentionProbe(actor)
+    assert (probe.map_key, probe.proprio_key) == ("height_map", "proprio")
+    actor.eval()
+    g = torch.Generator().manual_seed(0)
+    td = TensorDict({"height_map": torch.randn(3, 33, 21, 3, generator=g),
+                     "proprio": torch.randn(3, 96, generator=g)}, [3])
+    actor(td)
+    att, m = probe(td)
+    assert m.shape == (3, 33, 21, 3)
+    if encoder == "glad_no_local":
+        assert "local_weights" not in att
+    else:
+        torch.testing.assert_close(att["local_weights"].sum(-1), torch.ones(3))
+    actor.train()
+    with pytest.raises(ValueError, match="eval mode"):
+        probe(td)
+    with pytest.raises(ValueError, match="found 0"):
+        AttentionProbe(torch.nn.Linear(2, 2))
