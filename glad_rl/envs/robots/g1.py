@@ -69,7 +69,7 @@ UNDESIRED_CONTACT_GEOMS = tuple(
 FATAL_CONTACT_GEOMS = ("pelvis_collision", "torso_collision", "head_collision")
 
 # Reflected rotor inertia -> PD gains (mjlab's G1 recipe, see module docstring).
-_NATURAL_FREQ = 2.0 * math.pi * 10.0  # rad/s
+_NATURAL_FREQ_HZ = 10.0
 _DAMPING_RATIO = 2.0
 _ACTION_SCALE_FRACTION = 0.25
 
@@ -123,14 +123,16 @@ def _armatures(model: mujoco.MjModel) -> np.ndarray:
     return np.array([model.dof_armature[model.jnt_dofadr[model.joint(j).id]] for j in JOINT_NAMES])
 
 
-def pd_gains(model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray]:
+def pd_gains(model: mujoco.MjModel, natural_freq_hz: float = _NATURAL_FREQ_HZ
+             ) -> tuple[np.ndarray, np.ndarray]:
     """(kp (29,) N m/rad, kd (29,) N m s/rad) from the joints' armature (mjlab's G1 recipe)."""
     arm = _armatures(model)
-    return arm * _NATURAL_FREQ**2, 2.0 * _DAMPING_RATIO * arm * _NATURAL_FREQ
+    w = 2.0 * math.pi * natural_freq_hz
+    return arm * w**2, 2.0 * _DAMPING_RATIO * arm * w
 
 
 def action_scale(model: mujoco.MjModel) -> np.ndarray:
-    """Per-joint action scale (29,) rad: ``0.25 * torque_limit / kp`` (mjlab)."""
+    """Per-joint action scale (29,) rad: ``0.25 * torque_limit / kp`` at mjlab's 10 Hz gains."""
     kp, _ = pd_gains(model)
     tau = np.array([model.jnt_actfrcrange[model.joint(j).id, 1] for j in JOINT_NAMES])
     return _ACTION_SCALE_FRACTION * tau / kp
@@ -156,9 +158,9 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
                             reftype=geom, refname=TERRAIN_GEOM, intprm=[1, 0, 1])
 
 
-def _set_pd_gains(model: mujoco.MjModel) -> None:
+def _set_pd_gains(model: mujoco.MjModel, natural_freq_hz: float) -> None:
     """Write the armature-derived gains into the compiled position actuators (in place)."""
-    kp, kd = pd_gains(model)
+    kp, kd = pd_gains(model, natural_freq_hz)
     for name, p, d in zip(JOINT_NAMES, kp, kd, strict=True):
         i = model.actuator(name).id
         model.actuator_gainprm[i, 0] = p
@@ -167,7 +169,8 @@ def _set_pd_gains(model: mujoco.MjModel) -> None:
 
 
 def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_iterations: int = 20,
-                terrain_friction: float = 1.0) -> mujoco.MjModel:
+                terrain_friction: float = 1.0, pd_natural_freq_hz: float = _NATURAL_FREQ_HZ
+                ) -> mujoco.MjModel:
     """Compile G1 + terrain into one ``MjModel``.
 
     Args:
@@ -178,6 +181,10 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
             rough terrain with many simultaneous contacts the solver hits that cap, so we use 10.
         ls_iterations: line-search iterations (Menagerie 8; 20 so the line search rarely truncates).
         terrain_friction: sliding friction of every robot–terrain contact pair (Menagerie: 1.0).
+        pd_natural_freq_hz: closed-loop natural frequency of the armature-derived PD gains (mjlab: 10 Hz).
+            At 10 Hz the PD alone cannot hold the robot up (ankle stiffness 2 x 28.5 N m/rad is well
+            below m g h ~ 230 N m/rad, so the stand is an unstable inverted pendulum: a policy must
+            balance); about 30 Hz holds the nominal pose passively (measured).
 
     Returns:
         The compiled model; its keyframe 0 (``"home"``) is Menagerie's, use :data:`STAND_QPOS` for the
@@ -185,6 +192,8 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
     """
     if timestep <= 0:
         raise ValueError(f"timestep must be > 0, got {timestep}")
+    if pd_natural_freq_hz <= 0:
+        raise ValueError(f"pd_natural_freq_hz must be > 0, got {pd_natural_freq_hz}")
     if iterations < 1 or ls_iterations < 1:
         raise ValueError(f"solver iterations must be >= 1, got {iterations}, {ls_iterations}")
     spec = mujoco.MjSpec.from_file(str(menagerie_g1_dir() / "scene_mjx.xml"))
@@ -205,5 +214,5 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
                 pair.friction[:2] = terrain_friction
     _add_sensors(spec)
     model = spec.compile()
-    _set_pd_gains(model)
+    _set_pd_gains(model, pd_natural_freq_hz)
     return model

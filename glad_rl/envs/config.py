@@ -1,0 +1,182 @@
+"""Typed configuration of the G1 locomotion env (every number here is a default, overridable by name).
+
+Paper numbers ("Observation Space", "Action Space", "Training Details" of glad_paper.tex): policy 50 Hz,
+map 1.6 m x 1.0 m at 0.05 m (33 x 21 x 3), vx ~ U(0, 1.5) m/s, vy = 0, resampled every 10 s, yaw rate
+from a heading controller clipped to [-1, 1] rad/s, ten curriculum levels, stage 2 adds observation
+noise, map drift, pushes, torso-mass and friction randomisation. Numbers the paper does not give are
+marked with their source (legged_gym / mjlab conventions) or as our choice.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+__all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
+           "RandomizationConfig", "EnvConfig", "make_config"]
+
+
+@dataclass
+class SimConfig:
+    """Physics timing. 0.004 s x 5 substeps = 0.02 s policy step (50 Hz, paper).
+
+    ``timestep`` is Menagerie's G1 value; ``iterations``/``ls_iterations`` are raised from Menagerie's
+    5/8 (MJX-tuned, flat ground), which hit their cap on rough terrain, to 10/20.
+    """
+
+    timestep: float = 0.004
+    decimation: int = 5
+    iterations: int = 10
+    ls_iterations: int = 20
+    pd_natural_freq_hz: float = 10.0  # mjlab's G1 gains; see glad_rl.envs.robots.g1
+    nthread: int | None = None  # rollout threads of the CPU backend (None: all cores)
+
+    @property
+    def policy_dt(self) -> float:
+        return self.timestep * self.decimation
+
+
+@dataclass
+class MapConfig:
+    """Elevation map: (length_points, width_points) = (33, 21) at 0.05 m (paper), yaw-aligned.
+
+    The grid spans x in [x_offset - 0.8, x_offset + 0.8] and y in [-0.5, 0.5] (m) of the yaw-aligned
+    base frame; ``x_offset`` = 0.2 m centres it slightly ahead of the base (our choice: a walking robot
+    needs more terrain ahead than behind).
+    """
+
+    length_points: int = 33
+    width_points: int = 21
+    resolution: float = 0.05
+    x_offset: float = 0.2
+
+
+@dataclass
+class CommandConfig:
+    """Velocity commands (paper): vx ~ U(0, 1.5) m/s, vy = 0, heading-controlled yaw rate in [-1, 1]."""
+
+    vx_range: tuple[float, float] = (0.0, 1.5)
+    resample_s: float = 10.0
+    heading_range: tuple[float, float] = (-3.141592653589793, 3.141592653589793)
+    heading_stiffness: float = 0.5  # yaw rate = stiffness * heading error (legged_gym)
+    yaw_rate_limit: float = 1.0
+    fixed_command: tuple[float, float, float] | None = None  # eval mode: (vx, vy, yaw rate), no heading ctrl
+
+
+@dataclass
+class RewardConfig:
+    """Weights of the standard locomotion terms; total reward = sum(weight * term) * policy_dt.
+
+    Weights follow legged_gym / unitree_rl_gym's G1 defaults where they exist (our choice otherwise).
+    """
+
+    track_lin_vel_xy: float = 1.0
+    track_ang_vel_z: float = 0.5
+    tracking_sigma: float = 0.25  # (m/s)^2, exp(-err^2 / sigma)
+    lin_vel_z: float = -2.0
+    ang_vel_xy: float = -0.05
+    orientation: float = -1.0
+    joint_limits: float = -5.0
+    torques: float = -1e-5
+    action_rate: float = -0.01
+    feet_air_time: float = 1.0
+    air_time_target_s: float = 0.4
+    feet_slip: float = -0.2
+    undesired_contacts: float = -1.0
+    termination: float = -200.0
+
+    def weights(self) -> dict[str, float]:
+        """Term name -> weight (the parameters that are not term weights are left out)."""
+        skip = {"tracking_sigma", "air_time_target_s"}
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
+
+
+@dataclass
+class TerminationConfig:
+    """Episode ends (paper does not list numbers; ours, legged_gym-like)."""
+
+    episode_length_s: float = 20.0
+    max_tilt_rad: float = 1.0  # fall: angle between base z and world z
+    min_base_height: float = 0.35  # fall: pelvis height above the terrain under it (m); standing 0.755
+    terrain_margin: float = 1.0  # leaving the terrain: base closer than this to the grid edge (m)
+    max_joint_vel: float = 200.0  # exploding state: |qvel| above this (rad/s, m/s) -> nan_reset
+
+
+@dataclass
+class RandomizationConfig:
+    """Stage-2 randomisation (paper: observation noise, map drift, pushes, torso mass, friction).
+
+    ``None`` switches of :func:`make_config` pick stage 1 = all off (perfect perception), stage 2 = all on.
+    Magnitudes: uniform noise as in legged_gym (ang vel 0.2, gravity 0.05, joint pos 0.01, joint vel 1.5),
+    the rest our choice.
+    """
+
+    obs_noise: bool = False
+    noise_ang_vel: float = 0.2
+    noise_gravity: float = 0.05
+    noise_joint_pos: float = 0.01
+    noise_joint_vel: float = 1.5
+    noise_map_z: float = 0.02  # per-step, per-cell height noise (m)
+    map_drift: bool = False
+    drift_xy: float = 0.05  # per-episode xy offset of the scan, U(-a, a) m
+    drift_z: float = 0.03  # per-episode z offset of the scan, U(-a, a) m
+    pushes: bool = False
+    push_interval_s: float = 8.0
+    push_vel_xy: float = 0.5  # added base velocity U(-a, a) m/s
+    friction: bool = False
+    friction_range: tuple[float, float] = (0.4, 1.2)
+    torso_mass: bool = False
+    torso_mass_added_kg: tuple[float, float] = (-1.0, 3.0)
+    init_joint_noise: float = 0.05  # reset joint offsets U(-a, a) rad (always on)
+
+
+@dataclass
+class EnvConfig:
+    """Everything :class:`~glad_rl.envs.locomotion.G1LocomotionEnv` needs besides backend and terrain."""
+
+    stage: int = 1
+    sim: SimConfig = field(default_factory=SimConfig)
+    map: MapConfig = field(default_factory=MapConfig)
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    terminations: TerminationConfig = field(default_factory=TerminationConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    action_clip: float = 3.0  # actions clipped to [-clip, clip] policy units before scaling
+    num_levels: int = 10  # curriculum levels (paper)
+    init_level_max: int = 4  # initial level ~ U{0..init_level_max} (legged_gym uses 5 of 10)
+    layout_types: tuple[str, ...] | None = None  # training layout: subset of the stage's terrain types
+    layout_tile_size: float = 8.0  # training layout tile side (m)
+    layout_resolution: float = 0.025  # training layout grid spacing (m)
+    course_instances: int = 64  # eval: course instances side by side
+    course_seed: int = 0  # eval: course seed
+    check_action: bool = True  # raise on a non-finite action (one host sync per step)
+    # Observation keys (contract names).
+    proprio_key: str = "proprio"
+    height_map_key: str = "height_map"
+    critic_proprio_key: str = "critic_proprio"
+    critic_height_map_key: str = "critic_height_map"
+
+
+def make_config(stage: int = 1, **overrides) -> EnvConfig:
+    """Stage defaults plus overrides by field name, searched in EnvConfig and then in its sections.
+
+    ``make_config(2, pushes=False, episode_length_s=10.0, fixed_command=(1.0, 0.0, 0.0))``.
+    Raises ValueError on an unknown stage or an unknown field name.
+    """
+    if stage not in (1, 2):
+        raise ValueError(f"unknown stage {stage!r}; choose 1 or 2")
+    cfg = EnvConfig(stage=stage)
+    if stage == 2:
+        r = cfg.randomization
+        r.obs_noise = r.map_drift = r.pushes = r.friction = r.torso_mass = True
+    sections = [getattr(cfg, f.name) for f in dataclasses.fields(cfg)
+                if dataclasses.is_dataclass(getattr(cfg, f.name))]
+    for name, value in overrides.items():
+        for target in (cfg, *sections):
+            fields = {f.name for f in dataclasses.fields(target)}
+            if name in fields and not dataclasses.is_dataclass(getattr(target, name)):
+                setattr(target, name, value)
+                break
+        else:
+            raise ValueError(f"unknown env config field {name!r}")
+    return cfg

@@ -1,0 +1,320 @@
+"""``G1LocomotionEnv``: the perceptive G1 locomotion task as a torchrl ``EnvBase`` over a physics backend.
+
+The env owns no physics: it turns the backend's raw ``qpos``/``qvel``/``sensordata`` into observations,
+rewards, terminations and resets with batched torch on ``backend.device`` (no per-env Python, no host
+syncs in ``_step`` except the optional non-finite-action check), so the CPU and Warp backends share it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from glad_rl.envs.backends import BACKENDS, make_backend
+from glad_rl.envs.commands import VelocityCommand
+from glad_rl.envs.config import EnvConfig, make_config
+from glad_rl.envs.elevation_map import ElevationMap
+from glad_rl.envs.randomization import Randomizer
+from glad_rl.envs.rewards import RewardInputs, compute_reward_terms
+from glad_rl.envs.robots import g1
+from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
+from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
+
+__all__ = ["G1LocomotionEnv", "make_env", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM"]
+
+PROPRIO_DIM = 3 + 3 + 3 + 3 * g1.NUM_JOINTS  # ang vel, gravity, command, q, qd, prev action = 96
+CRITIC_PROPRIO_DIM = PROPRIO_DIM + 3  # + base linear velocity = 99
+_SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
+
+
+class G1LocomotionEnv(EnvBase):
+    """Batched G1 locomotion env (``batch_size=[num_envs]``) on ``backend.device``.
+
+    Args:
+        backend: a ``PhysicsBackend`` over ``glad_rl.envs.robots.g1.build_model(scene.grid)``.
+        scene: terrain and spawn slots (:func:`glad_rl.envs.scene.make_scene`).
+        cfg: :class:`~glad_rl.envs.config.EnvConfig`.
+        seed: seeds the env's ``torch.Generator`` (spawns, commands, noise, randomisation).
+
+    Keys (actor/critic observation keys configurable in ``cfg``): ``proprio`` (N, 96) = base angular
+    velocity (base frame) 3, gravity (base frame) 3, command 3, joint positions relative to the stand
+    pose 29, joint velocities 29, previous action 29; ``height_map`` (N, 33, 21, 3); ``critic_proprio``
+    (N, 99) = base linear velocity (base frame) 3 + the noiseless 96; ``critic_height_map`` noiseless.
+    Info keys: ``("reward_terms", name)`` (N, 1) weighted per-term rewards; ``terrain_level`` (N,) int64;
+    ``base_pos_w`` (N, 3); ``foot_pos_w`` (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
+    bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3);
+    ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the command asked.
+    On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
+    level of the envs being reset.
+    """
+
+    def __init__(self, backend, scene: TerrainScene, cfg: EnvConfig, seed: int = 0):
+        super().__init__(device=backend.device, batch_size=torch.Size([backend.num_envs]))
+        self.backend, self.scene, self.cfg = backend, scene, cfg
+        n, dev = backend.num_envs, backend.device
+        self.num_envs = n
+        self.dt = cfg.sim.policy_dt
+        self.max_episode_steps = int(round(cfg.terminations.episode_length_s / self.dt))
+        model = backend.model
+        self._layout = g1.SensorLayout.from_model(model)
+        f32 = dict(dtype=torch.float32, device=dev)
+        self._stand_q = torch.as_tensor(g1.STAND_JOINT_POS, **f32)
+        self._action_scale = torch.as_tensor(g1.action_scale(model), **f32)
+        kp, kd = (torch.as_tensor(x, **f32) for x in g1.pd_gains(model, cfg.sim.pd_natural_freq_hz))
+        self._kp, self._kd = kp, kd
+        jids = [model.joint(j).id for j in g1.JOINT_NAMES]
+        self._torque_limit = torch.as_tensor(model.jnt_actfrcrange[jids, 1], **f32)
+        self._q_low = torch.as_tensor(model.jnt_range[jids, 0], **f32)
+        self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
+        self._gravity_w = torch.tensor([0.0, 0.0, -1.0], **f32)
+
+        self.map = ElevationMap(cfg.map, scene.sampler, dev)
+        self.commands = VelocityCommand(cfg.commands, n, dev)
+        self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
+        self.reward_weights = cfg.rewards.weights()
+
+        nj = g1.NUM_JOINTS
+        self.levels = torch.zeros(n, dtype=torch.long, device=dev)
+        self.types = torch.arange(n, device=dev) % scene.num_types
+        self.prev_action = torch.zeros(n, nj, **f32)
+        self.feet_contact = torch.zeros(n, 2, dtype=torch.bool, device=dev)
+        self.air_time = torch.zeros(n, 2, **f32)
+        self.episode_step = torch.zeros(n, dtype=torch.long, device=dev)
+        self.spawn_xy = torch.zeros(n, 2, **f32)
+        self.commanded_distance = torch.zeros(n, **f32)
+        self.nan_reset_count = torch.zeros((), dtype=torch.long, device=dev)
+        self._gen = torch.Generator(device=dev)
+        self._set_seed(seed)
+        hi = min(cfg.init_level_max, scene.num_levels - 1)
+        self.levels = torch.randint(0, hi + 1, (n,), device=dev, generator=self._gen)
+        self._make_specs()
+
+    # -- specs -------------------------------------------------------------------------------------------
+    def _make_specs(self) -> None:
+        n, dev, cfg = self.num_envs, self.device, self.cfg
+        bshape = (n,)
+        map_shape = (n, *self.map.shape)
+        flag = dict(shape=(n, 1), dtype=torch.bool, device=dev)
+        self.observation_spec = Composite(
+            {cfg.proprio_key: Unbounded((n, PROPRIO_DIM), device=dev),
+             cfg.height_map_key: Unbounded(map_shape, device=dev),
+             cfg.critic_proprio_key: Unbounded((n, CRITIC_PROPRIO_DIM), device=dev),
+             cfg.critic_height_map_key: Unbounded(map_shape, device=dev),
+             "reward_terms": Composite({k: Unbounded((n, 1), device=dev) for k in self.reward_weights},
+                                       shape=bshape, device=dev),
+             "terrain_level": Bounded(0, self.scene.num_levels - 1, shape=bshape, dtype=torch.int64,
+                                      device=dev),
+             "base_pos_w": Unbounded((n, 3), device=dev),
+             "foot_pos_w": Unbounded((n, 2, 3), device=dev),
+             "foot_contact": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
+             "touchdown": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
+             "undesired_contact": Categorical(2, **flag),
+             "fell": Categorical(2, **flag),
+             "nan_reset": Categorical(2, **flag),
+             "command": Unbounded((n, 3), device=dev),
+             "episode_distance": Unbounded(bshape, device=dev),
+             "commanded_distance": Unbounded(bshape, device=dev)},
+            shape=bshape, device=dev)
+        self.action_spec = Bounded(-cfg.action_clip, cfg.action_clip, shape=(n, g1.NUM_JOINTS), device=dev)
+        self.reward_spec = Unbounded((n, 1), device=dev)
+        self.done_spec = Composite({k: Categorical(2, **flag) for k in ("done", "terminated", "truncated")},
+                                   shape=bshape, device=dev)
+
+    def _set_seed(self, seed: int | None) -> None:
+        self._gen.manual_seed(0 if seed is None else int(seed))
+
+    # -- physics state -> quantities ---------------------------------------------------------------------
+    def _read_state(self) -> dict[str, torch.Tensor]:
+        qpos, qvel, sens = self.backend.qpos, self.backend.qvel, self.backend.sensordata
+        n, lay = self.num_envs, self._layout
+        quat = qpos[:, 3:7]
+        feet = sens[:, lay.feet_contact].view(n, 2, 4)
+        return {
+            "base_pos_w": qpos[:, :3], "quat": quat, "yaw": yaw_from_quat(quat),
+            "lin_vel_b": quat_rotate_inverse(quat, qvel[:, :3]), "ang_vel_b": qvel[:, 3:6],
+            "gravity_b": quat_rotate_inverse(quat, self._gravity_w.expand(n, 3)),
+            "q": qpos[:, 7:], "qd": qvel[:, 6:],
+            "contact": feet[..., 0] > 0.5,
+            "foot_pos_w": sens[:, lay.feet_pos].view(n, 2, 3),
+            "foot_vel_w": sens[:, lay.feet_linvel].view(n, 2, 3),
+            "undesired_count": (sens[:, lay.undesired_contact] > 0.5).sum(-1).float(),
+            "fatal_contact": (sens[:, lay.fatal_contact] > 0.5).any(-1),
+        }
+
+    def _observe(self, s: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        cfg, r = self.cfg, self.randomizer
+        cmd = self.commands.command
+        q_rel = s["q"] - self._stand_q
+        clean = torch.cat((s["ang_vel_b"], s["gravity_b"], cmd, q_rel, s["qd"], self.prev_action), dim=-1)
+        critic_map = self.map(s["base_pos_w"], s["yaw"])
+        if r.cfg.obs_noise:
+            noisy = clean + r.proprio_noise(clean.shape, self._gen)
+        else:
+            noisy = clean
+        if r.cfg.map_drift or r.cfg.obs_noise:
+            actor_map = self.map(s["base_pos_w"], s["yaw"], *r.map_drift_args())
+            actor_map = r.add_map_noise(actor_map, self._gen)
+        else:
+            actor_map = critic_map
+        return {cfg.proprio_key: noisy, cfg.height_map_key: actor_map,
+                cfg.critic_proprio_key: torch.cat((s["lin_vel_b"], clean), dim=-1),
+                cfg.critic_height_map_key: critic_map}
+
+    # -- reset -------------------------------------------------------------------------------------------
+    def _respawn(self, mask: torch.Tensor) -> None:
+        """Put masked envs' robots at their tile's spawn slot in the (noisy) stand pose, at rest."""
+        n, gen = self.num_envs, self._gen
+        xy, yaw = self.scene.spawn(self.levels, self.types, gen)
+        z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + _SPAWN_CLEARANCE
+        half = 0.5 * yaw
+        zero = torch.zeros_like(half)
+        quat = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), -1)
+        noise = self.cfg.randomization.init_joint_noise
+        u = torch.rand(n, g1.NUM_JOINTS, device=self.device, generator=gen)
+        joints = self._stand_q + noise * (2.0 * u - 1.0)
+        qpos = torch.cat((xy, z[:, None], quat, joints), dim=-1)
+        qvel = torch.zeros(n, self.backend.model.nv, device=self.device)
+        self.backend.set_state(mask, qpos, qvel)
+        self.spawn_xy = torch.where(mask[:, None], xy, self.spawn_xy)
+        lane = torch.where(self.scene.directional[self.types], yaw, float("nan"))
+        self.commands.lane_heading = torch.where(mask, lane, self.commands.lane_heading)
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        n, dev = self.num_envs, self.device
+        mask = torch.ones(n, dtype=torch.bool, device=dev)
+        if tensordict is not None and "_reset" in tensordict.keys():
+            mask = tensordict.get("_reset").reshape(n).to(torch.bool)
+        if tensordict is not None and "terrain_level" in tensordict.keys():
+            new = tensordict.get("terrain_level").reshape(n).to(torch.long)
+            if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
+                raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got {new.tolist()}")
+            self.levels = torch.where(mask, new, self.levels)
+        self.randomizer.reset(mask, self._gen)
+        self._respawn(mask)
+        m2 = mask[:, None]
+        self.prev_action = torch.where(m2, 0.0, self.prev_action)
+        self.air_time = torch.where(m2, 0.0, self.air_time)
+        self.episode_step = torch.where(mask, 0, self.episode_step)
+        self.commanded_distance = torch.where(mask, 0.0, self.commanded_distance)
+        self.commands.resample(mask, self._gen)
+        s = self._read_state()
+        self.commands.update(s["yaw"], 0.0, self._gen)
+        self.feet_contact = torch.where(m2, s["contact"], self.feet_contact)
+        false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
+        out = self._outputs(s, {k: torch.zeros(n, device=dev) for k in self.reward_weights},
+                            touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false)
+        out.update(done=false, terminated=false, truncated=false)
+        return TensorDict(out, batch_size=self.batch_size, device=dev)
+
+    # -- step --------------------------------------------------------------------------------------------
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        n, cfg, tc = self.num_envs, self.cfg, self.cfg.terminations
+        action = tensordict.get("action")
+        if tuple(action.shape) != (n, g1.NUM_JOINTS):
+            raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
+        if cfg.check_action and not bool(torch.isfinite(action).all()):
+            raise ValueError("action contains NaN or inf values")
+        action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
+        target = self._stand_q + action * self._action_scale
+        self.backend.step(target)
+
+        # Non-finite or exploding physics: respawn those envs now (so the batch never steps NaN) and
+        # report them as terminated with nan_reset set; their outputs come from the fresh state.
+        qpos, qvel = self.backend.qpos, self.backend.qvel
+        bad = ~(torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1))
+        bad = bad | (qvel.abs().amax(-1) > tc.max_joint_vel)
+        self._respawn(bad)
+        self.nan_reset_count = self.nan_reset_count + bad.sum()
+        s = self._read_state()
+
+        contact = s["contact"]
+        touchdown = contact & ~self.feet_contact
+        self.air_time = self.air_time + self.dt
+        air_at_touchdown = self.air_time * touchdown
+        self.air_time = torch.where(contact, 0.0, self.air_time)
+        self.feet_contact = contact
+
+        base = s["base_pos_w"]
+        height = base[:, 2] - self.scene.sampler.sample(base[:, :2])
+        tilted = -s["gravity_b"][:, 2] < math.cos(tc.max_tilt_rad)
+        fell = (tilted | (height < tc.min_base_height) | s["fatal_contact"]) & ~bad
+        off = torch.zeros_like(fell)
+        if self.scene.bounds is not None:
+            x0, x1, y0, y1 = self.scene.bounds
+            mg = tc.terrain_margin
+            bx, by = base[:, 0], base[:, 1]
+            off = (bx < x0 + mg) | (bx > x1 - mg) | (by < y0 + mg) | (by > y1 - mg)
+        terminated = fell | off | bad
+        self.episode_step = self.episode_step + 1
+        truncated = (self.episode_step >= self.max_episode_steps) & ~terminated
+
+        cmd = self.commands.command
+        self.commanded_distance = self.commanded_distance + cmd[:, :2].norm(dim=-1) * self.dt
+        q_err = target - s["q"]
+        torques = (self._kp * q_err - self._kd * s["qd"]).clamp(-self._torque_limit, self._torque_limit)
+        terms = compute_reward_terms(RewardInputs(
+            lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"], command=cmd,
+            joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high, torques=torques,
+            action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
+            air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], undesired_count=s["undesired_count"],
+            terminated=terminated), cfg.rewards)
+        weighted = {k: v * self.reward_weights[k] * self.dt for k, v in terms.items()}
+        weighted = {k: torch.where(bad, 0.0, v) for k, v in weighted.items()}
+        reward = torch.stack(list(weighted.values()), dim=-1).sum(-1, keepdim=True)
+
+        self.prev_action = action
+        self.commands.update(s["yaw"], self.dt, self._gen)
+        self.randomizer.step(s, self._gen)
+        out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None])
+        out.update(reward=reward, done=(terminated | truncated)[:, None], terminated=terminated[:, None],
+                   truncated=truncated[:, None])
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+
+    def _outputs(self, s, terms, touchdown, fell, nan) -> dict:
+        out = self._observe(s)
+        out.update({
+            "reward_terms": TensorDict({k: v[:, None] for k, v in terms.items()}, batch_size=self.batch_size),
+            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"],
+            "foot_pos_w": s["foot_pos_w"],
+            "foot_contact": s["contact"], "touchdown": touchdown,
+            "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,
+            "command": self.commands.command.clone(),
+            "episode_distance": (s["base_pos_w"][:, :2] - self.spawn_xy).norm(dim=-1),
+            "commanded_distance": self.commanded_distance.clone()})
+        return out
+
+
+def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=None, device: str = "cpu",
+             seed: int = 0, **config_overrides) -> G1LocomotionEnv:
+    """Build the env: terrain scene -> MuJoCo model -> backend -> :class:`G1LocomotionEnv`.
+
+    Args:
+        backend: ``"cpu"`` (MuJoCo C + rollout threads) or ``"warp"`` (MuJoCo-Warp).
+        num_envs: parallel robots (>= 1).
+        stage: 1 (perfect perception) or 2 (noise and randomisation on); selects the training layout.
+        terrain: None = the stage's curriculum ``TerrainLayout``; ``"flat"``; a test-course name
+            ``"a".."d"`` (eval mode: robots over ``course_instances`` instances facing +x, fixed command
+            ``COURSE_COMMANDS[name]`` unless ``fixed_command`` is given); or a ``HeightGrid``.
+        device: torch device of the state and every tensor the env returns.
+        seed: seeds the layout / courses' generation and the env's generator.
+        **config_overrides: any field of :class:`~glad_rl.envs.config.EnvConfig` or its sections by name,
+            e.g. ``episode_length_s=10``, ``pushes=False``, ``fixed_command=(0.5, 0, 0)``.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r}; choose one of {sorted(BACKENDS)}")
+    if not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
+    cfg = make_config(stage, **config_overrides)
+    if isinstance(terrain, str) and terrain in COURSE_COMMANDS and cfg.commands.fixed_command is None:
+        cfg.commands.fixed_command = COURSE_COMMANDS[terrain]
+    dev = torch.device(device)
+    scene = make_scene(terrain, cfg, seed, dev)
+    model = g1.build_model(scene.grid, timestep=cfg.sim.timestep, iterations=cfg.sim.iterations,
+                           ls_iterations=cfg.sim.ls_iterations, pd_natural_freq_hz=cfg.sim.pd_natural_freq_hz)
+    kwargs = {"nthread": cfg.sim.nthread} if backend == "cpu" else {}
+    phys = make_backend(backend, model, num_envs, cfg.sim.decimation, device=dev, **kwargs)
+    return G1LocomotionEnv(phys, scene, cfg, seed=seed)

@@ -1,0 +1,90 @@
+"""Which terrain the env runs on and where robots spawn: flat plane, a training layout, a test course,
+or a user-given ``HeightGrid``. Spawn lookups are torch gathers on the env's device."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from glad_rl.envs.config import EnvConfig
+
+__all__ = ["FlatGround", "TerrainScene", "make_scene", "COURSE_COMMANDS"]
+
+#: Eval-mode default forward command per test course (vx m/s, vy, yaw rate): 1.0 on a/b, 0.8 on c/d.
+COURSE_COMMANDS = {"a": (1.0, 0.0, 0.0), "b": (1.0, 0.0, 0.0), "c": (0.8, 0.0, 0.0), "d": (0.8, 0.0, 0.0)}
+
+
+class FlatGround:
+    """The infinite plane at z = 0, with ``HeightGrid.sample``'s interface."""
+
+    def sample(self, xy: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(xy.shape[:-1], dtype=xy.dtype, device=xy.device)
+
+
+class TerrainScene:
+    """Terrain plus spawn slots.
+
+    Attributes:
+        grid: ``HeightGrid`` for the MuJoCo hfield, or None for a plane.
+        sampler: the height lookup used by the map and terminations (``grid`` or :class:`FlatGround`).
+        tile_origins: (num_levels, num_types, 2) world xy (m) of the spawn slots, on ``device``.
+        num_levels, num_types, tile_size (m; inf on flat ground).
+        directional: (num_types,) bool; robots on these tiles face and walk along a lane (x or y).
+        random_yaw: spawn heading ~ U(-pi, pi) (training) or 0 = facing +x (eval courses).
+        bounds: (x_min, x_max, y_min, y_max) world m of the walkable grid, or None (unbounded plane).
+        course: the ``TestCourseSet`` in eval mode, else None.
+    """
+
+    def __init__(self, grid, tile_origins: np.ndarray, tile_size: float, device: torch.device,
+                 directional: np.ndarray | None = None, random_yaw: bool = True, course=None):
+        self.grid = grid
+        self.sampler = grid if grid is not None else FlatGround()
+        self.tile_origins = torch.as_tensor(np.asarray(tile_origins), dtype=torch.float32, device=device)
+        self.num_levels, self.num_types = self.tile_origins.shape[:2]
+        self.tile_size = float(tile_size)
+        directional = np.zeros(self.num_types, bool) if directional is None else np.asarray(directional, bool)
+        self.directional = torch.as_tensor(directional, device=device)
+        self.random_yaw = random_yaw
+        self.bounds = None if grid is None else grid.extent
+        self.course = course
+
+    def spawn(self, levels: torch.Tensor, types: torch.Tensor, gen: torch.Generator
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World xy (N, 2) and heading (N,) rad for robots on tiles ``(levels, types)`` (N,) int64."""
+        xy = self.tile_origins[levels, types]
+        n, dev = levels.shape[0], levels.device
+        if not self.random_yaw:
+            return xy, torch.zeros(n, device=dev)
+        yaw = (torch.rand(n, device=dev, generator=gen) * 2.0 - 1.0) * math.pi
+        lane = torch.randint(0, 4, (n,), device=dev, generator=gen).float() * (math.pi / 2)
+        return xy, torch.where(self.directional[types], lane, yaw)
+
+
+def make_scene(terrain, cfg: EnvConfig, seed: int, device: torch.device) -> TerrainScene:
+    """``terrain``: None (the stage's training layout), ``"flat"``, a course name ``"a".."d"``, or a
+    ``HeightGrid`` (one spawn slot at its centre). Raises ValueError on anything else."""
+    if terrain is None:
+        from glad_rl.envs.terrain import TerrainLayout
+
+        layout = TerrainLayout(cfg.stage, seed, num_levels=cfg.num_levels, types=cfg.layout_types,
+                               tile_size=cfg.layout_tile_size, resolution=cfg.layout_resolution)
+        return TerrainScene(layout.grid, layout.tile_origins, layout.tile_size, device,
+                            directional=layout.directional)
+    if isinstance(terrain, str):
+        if terrain == "flat":
+            return TerrainScene(None, np.zeros((1, 1, 2)), math.inf, device)
+        if terrain in COURSE_COMMANDS:
+            from glad_rl.envs.terrain import make_test_courses
+
+            course = make_test_courses(terrain, cfg.course_seed, n_instances=cfg.course_instances)
+            return TerrainScene(course.grid, course.spawn_xy[None], math.inf, device, random_yaw=False,
+                                course=course)
+        raise ValueError(f"unknown terrain {terrain!r}; choose None, 'flat', one of "
+                         f"{sorted(COURSE_COMMANDS)} or a HeightGrid")
+    if hasattr(terrain, "sample") and hasattr(terrain, "to_mujoco") and hasattr(terrain, "extent"):
+        x0, x1, y0, y1 = terrain.extent
+        return TerrainScene(terrain, np.array([[[(x0 + x1) / 2, (y0 + y1) / 2]]]), math.inf, device)
+    raise ValueError(f"unknown terrain {terrain!r}; choose None, 'flat', one of {sorted(COURSE_COMMANDS)} "
+                     f"or a HeightGrid")
