@@ -1,0 +1,63 @@
+"""Assemble a :class:`PPOTrainer` from a :class:`TrainConfig`: env, actor-critic, logger, curriculum."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
+
+from glad_rl.training.config import TrainConfig
+from glad_rl.training.trainer import PPOTrainer
+
+# Where the normalisers write; the actor / critic read these instead of the raw observations.
+NORM_KEYS = {"actor": ("proprio", "proprio_normalized", 96),
+             "critic": ("critic_proprio", "critic_proprio_normalized", 99)}
+
+
+def make_logger(cfg: TrainConfig) -> Logger:
+    """torchrl CSVLogger (``<out>/logs/scalars/<name>.csv``) or TensorboardLogger (``<out>/tb``)."""
+    if cfg.logger == "csv":
+        return CSVLogger(exp_name="logs", log_dir=str(Path(cfg.out)))
+    if cfg.logger == "tensorboard":
+        return TensorboardLogger(exp_name="tb", log_dir=str(Path(cfg.out)))
+    raise ValueError(f"unknown logger {cfg.logger!r}; choose csv or tensorboard")
+
+
+def find_curriculum(env: EnvBase):
+    """The env's ``TerrainCurriculum`` transform, or None (flat ground / test courses)."""
+    if not isinstance(env, TransformedEnv):
+        return None
+    from glad_rl.envs.transforms import TerrainCurriculum
+
+    if isinstance(env, TransformedEnv):
+        for t in env.transform:
+            if isinstance(t, TerrainCurriculum):
+                return t
+    return None
+
+
+def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None) -> PPOTrainer:
+    """Build the env (unless given), the encoder's actor-critic and the trainer for ``cfg``."""
+    from glad_rl.modules import make_actor_critic
+
+    cfg.validate()
+    # torch.distributions (the Gaussian policy's action samples) only draws from torch's default
+    # generator; it is seeded here and its state goes into every checkpoint.
+    torch.manual_seed(cfg.seed)
+    if env is None:
+        from glad_rl.envs import make_env
+
+        env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
+                       device=cfg.device, seed=cfg.seed, **cfg.env_overrides)
+    actor, critic = make_actor_critic(
+        cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
+        proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
+        seed=cfg.seed, device=env.device)
+    generators = {}
+    env_gen = getattr(env, "generator", None)
+    if isinstance(env_gen, torch.Generator):
+        generators["env"] = env_gen
+    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, curriculum=find_curriculum(env),
+                      logger=make_logger(cfg) if logger is None else logger, generators=generators)

@@ -1,0 +1,103 @@
+"""Typed configuration of a PPO training run (the recipe exposes every field as a flag).
+
+PPO defaults follow legged_gym / rsl_rl (``rsl_rl/algorithms/ppo.py`` and
+``legged_gym/envs/base/legged_robot_config.py::LeggedRobotCfgPPO``), the reference setup for
+PPO locomotion on thousands of parallel robots; the run-scale defaults follow the paper
+("Training Details": 4096 robots, 10,000 iterations per stage, seed 42).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+BACKEND_NAMES = ("cpu", "warp")
+LOGGER_NAMES = ("csv", "tensorboard")
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyperparameters (all from rsl_rl's ``PPO`` / legged_gym's ``LeggedRobotCfgPPO``)."""
+
+    steps_per_env: int = 24  # legged_gym num_steps_per_env
+    epochs: int = 5  # legged_gym num_learning_epochs
+    minibatches: int = 4  # legged_gym num_mini_batches
+    clip_epsilon: float = 0.2  # legged_gym clip_param
+    gamma: float = 0.99  # legged_gym gamma
+    lmbda: float = 0.95  # legged_gym lam
+    lr: float = 1e-3  # legged_gym learning_rate (initial value of the adaptive schedule)
+    lr_min: float = 1e-5  # rsl_rl adaptive schedule lower bound
+    lr_max: float = 1e-2  # rsl_rl adaptive schedule upper bound
+    desired_kl: float = 0.01  # legged_gym desired_kl
+    adaptive_lr: bool = True  # legged_gym schedule = "adaptive"
+    max_grad_norm: float = 1.0  # legged_gym max_grad_norm
+    entropy_coeff: float = 0.01  # legged_gym entropy_coef
+    value_coeff: float = 1.0  # legged_gym value_loss_coef
+    clip_value: bool = True  # legged_gym use_clipped_value_loss
+    normalize_advantage: bool = True  # rsl_rl normalises advantages over the whole rollout
+
+    def validate(self) -> None:
+        for name in ("steps_per_env", "epochs", "minibatches"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("clip_epsilon", "lr", "lr_min", "lr_max", "desired_kl", "max_grad_norm"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 0 < self.gamma <= 1 or not 0 <= self.lmbda <= 1:
+            raise ValueError(f"need 0 < gamma <= 1, 0 <= lmbda <= 1: gamma={self.gamma}, lmbda={self.lmbda}")
+        if self.lr_min > self.lr_max:
+            raise ValueError(f"lr_min={self.lr_min} > lr_max={self.lr_max}")
+
+
+@dataclass
+class TrainConfig:
+    """One training run. Defaults are the paper's scale; :func:`small_demo_config` is the CPU demo."""
+
+    encoder: str = "glad"
+    backend: str = "cpu"
+    device: str = "cpu"
+    num_envs: int = 4096  # paper, "Training Details"
+    stage: int = 1
+    terrain: str | None = None  # None: the stage's curriculum layout; "flat" or "a".."d" also accepted
+    iterations: int = 10_000  # paper: 10,000 learning iterations per stage
+    seed: int = 42  # paper: one fixed seed for all methods
+    out: str = "runs/glad"
+    checkpoint_every: int = 500
+    logger: str = "csv"
+    init_from: str | None = None
+    resume: str | None = None
+    env_overrides: dict = field(default_factory=dict)  # extra ``make_env`` keyword arguments
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    def validate(self) -> None:
+        self.ppo.validate()
+        if self.backend not in BACKEND_NAMES:
+            raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKEND_NAMES}")
+        if self.logger not in LOGGER_NAMES:
+            raise ValueError(f"unknown logger {self.logger!r}; choose one of {LOGGER_NAMES}")
+        if self.stage not in (1, 2):
+            raise ValueError(f"stage must be 1 or 2, got {self.stage}")
+        for name in ("num_envs", "iterations", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.init_from is not None and self.resume is not None:
+            raise ValueError("pass either init_from or resume, not both")
+
+    def to_dict(self) -> dict:
+        """Plain dict (str / int / float / bool / None / dict) for checkpoints and logs."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> TrainConfig:
+        d = dict(d)
+        ppo = PPOConfig(**d.pop("ppo", {}))
+        return cls(**d, ppo=ppo)
+
+
+def small_demo_config(**overrides) -> TrainConfig:
+    """The no-flag default: a few envs and iterations on flat ground, minutes on a 2-core CPU."""
+    cfg = TrainConfig(num_envs=4, iterations=5, terrain="flat", out="runs/demo", checkpoint_every=5,
+                      ppo=PPOConfig(steps_per_env=24, minibatches=2))
+    for k, v in overrides.items():
+        setattr(cfg, k, v)
+    return cfg

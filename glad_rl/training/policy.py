@@ -1,0 +1,36 @@
+"""Checkpoint -> ready-to-run policy in one call (for evaluation and rendering)."""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from tensordict.nn import ProbabilisticTensorDictSequential
+
+from glad_rl.training.build import NORM_KEYS
+from glad_rl.training.checkpoint import load_checkpoint
+from glad_rl.training.normalizer import RunningObsNorm
+
+
+def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", encoder: str | None = None,
+                **encoder_kwargs) -> ProbabilisticTensorDictSequential:
+    """The trained actor with its frozen observation normaliser in front, in eval mode.
+
+    Reads ``"proprio"`` (..., 96) and ``"height_map"`` (..., 33, 21, 3) from a TensorDict and writes
+    ``"action"`` (..., 29); eval mode gives GLAD's deterministic hard top-K, and under
+    ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the action is the Gaussian's mean. The
+    normaliser never updates here (only the trainer calls ``update``). ``encoder`` (optional) is
+    checked against the checkpoint's; ``encoder_kwargs`` (e.g. ``k``) go to the encoder constructor.
+    """
+    from glad_rl.modules import make_actor_critic
+
+    state = load_checkpoint(path, encoder=encoder)
+    raw, norm_key, dim = NORM_KEYS["actor"]
+    actor, _ = make_actor_critic(state["encoder"], dim, NORM_KEYS["critic"][2], int(state["action_dim"]),
+                                 proprio_key=norm_key, critic_proprio_key=NORM_KEYS["critic"][1],
+                                 device=device, **encoder_kwargs)
+    actor.load_state_dict(state["actor"])
+    norm = RunningObsNorm([raw], [norm_key], [(dim,)]).to(device)
+    norm.load_state_dict(state["actor_norm"])
+    policy = ProbabilisticTensorDictSequential(norm, *actor.module, return_composite=False)
+    return policy.eval()
