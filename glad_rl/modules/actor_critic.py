@@ -2,17 +2,20 @@
 
 PPO consistency (the importance ratio is exactly 1 before the first gradient step):
 
-- **Gumbel noise.** In training mode GLAD's top-K uses Gumbel-perturbed scores. The encoder's
-  TensorDictModule writes the noise it used to ``gumbel_noise_key`` (actor) / ``critic_gumbel_noise_key``
-  (critic), shape ``(*batch, N)``, and *re-uses* that entry whenever it is already present. The rollout
-  therefore stores its draw next to the action, and ``ClipPPOLoss``'s re-run of the actor (and GAE's / the
-  value loss's re-run of the critic) sees the identical selection. torchrl's ``step_mdp`` does not carry
-  these entries to the next step (they are not in the env's specs), so every step draws fresh noise. Keep
-  the modules in ``train()`` for both rollout and update; ``eval()`` gives deterministic hard top-K.
+- **Gumbel noise.** In training mode the actor's GLAD top-K uses Gumbel-perturbed scores. The encoder's
+  TensorDictModule writes the noise it used to ``gumbel_noise_key`` (shape ``(*batch, N)``) and *re-uses*
+  that entry whenever it is already present. The rollout therefore stores its draw next to the action,
+  and ``ClipPPOLoss``'s re-run of the actor sees the identical selection. torchrl's ``step_mdp`` does not
+  carry the entry to the next step (it is not in the env's specs), so every step draws fresh noise. Keep
+  the actor in ``train()`` for both rollout and update; ``eval()`` gives deterministic hard top-K.
+- **Critic.** The critic shares the encoder's modules but selects by hard top-K in every mode: the value
+  is then a deterministic function of the state, so GAE (which runs the critic under ``vmap``, where
+  random draws are refused), value clipping and the value loss all see the same value, and the Gumbel
+  perturbation stays what it is for: exploration over the subsets the *policy* attends to.
 - **BatchNorm.** :class:`FeatureCNN`'s BN layers always normalise with running statistics, so rollout and
   loss compute the same function. The statistics track the data through :func:`update_batchnorm_stats`,
   a no-grad forward with batch statistics: call it once per PPO iteration *after* the epochs on the
-  collected batch (before it, and the loss would no longer match the rollout).
+  collected batch (before them, and the loss would no longer match the rollout).
 
 Other choices: action distribution ``IndependentNormal`` with a learned state-independent std
 (``exp`` of a parameter initialised to 0, i.e. std 1 as rsl_rl's ``init_noise_std=1.0``); the policy and
@@ -43,7 +46,7 @@ def terrain_encoder_module(
     """Wrap ``encoder`` as a TensorDictModule reading ``map_key``, ``proprio_key`` and writing ``out_key``.
 
     Encoders that draw Gumbel noise also read ``gumbel_noise_key`` when present (``strict=False``: absent
-    means draw fresh) and write the noise used back to it.
+    means draw fresh) and write the noise used back to it (zeros in eval mode).
     """
     if encoder.uses_gumbel:
         return TensorDictModule(
@@ -56,23 +59,15 @@ def terrain_encoder_module(
 
 
 class CriticNet(nn.Module):
-    """Value network: terrain encoder + ELU MLP over ``concat(proprio, embedding)`` -> value (..., 1).
-
-    With a Gumbel encoder ``forward(map, proprio, noise)`` returns ``(value, noise_used)``, else ``value``.
-    """
+    """Value network: terrain encoder + ELU MLP over ``concat(proprio, embedding)`` -> value (..., 1)."""
 
     def __init__(self, encoder: TerrainEncoder, mlp: nn.Module) -> None:
         super().__init__()
         self.encoder = encoder
         self.mlp = mlp
 
-    def forward(
-        self, height_map: torch.Tensor, proprio: torch.Tensor, gumbel_noise: torch.Tensor | None = None
-    ):
-        if not self.encoder.uses_gumbel:
-            return self.mlp(proprio, self.encoder(height_map, proprio))
-        embedding, noise = self.encoder.encode(height_map, proprio, gumbel_noise)
-        return self.mlp(proprio, embedding), noise
+    def forward(self, height_map: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        return self.mlp(proprio, self.encoder(height_map, proprio))
 
 
 def make_actor_critic(
@@ -88,7 +83,6 @@ def make_actor_critic(
     action_key="action",
     embedding_key="terrain_embedding",
     gumbel_noise_key="gumbel_noise",
-    critic_gumbel_noise_key="critic_gumbel_noise",
     value_key="state_value",
     seed: int = 42,
     device: torch.device | str | None = None,
@@ -97,10 +91,11 @@ def make_actor_critic(
     """Build the PPO actor and critic around one shared terrain encoder.
 
     Actor: ``map_key`` (..., 33, 21, 3), ``proprio_key`` (..., 96) -> ``embedding_key``, ``"loc"``,
-    ``"scale"``, ``action_key`` (..., 29) and its log-probability (``return_log_prob=True``). Critic:
+    ``"scale"``, ``action_key`` (..., 29) and its log-probability ``"action_log_prob"`` (...,). Critic:
     ``critic_map_key``, ``critic_proprio_key`` (..., 99) -> ``value_key`` (..., 1). Both share the CNN and
     attention (one set of parameters); each has its own proprioceptive projection and ELU MLP
-    [512, 256, 128] (paper, "Network Hyperparameters").
+    [512, 256, 128] (paper, "Network Hyperparameters"). The actor writes the Gumbel noise it used to
+    ``gumbel_noise_key`` (GLAD variants with the local branch); the critic draws none (module doc).
 
     Args:
         encoder: one of :data:`ENCODERS` (glad, ame, ame_gc, glad_no_global, glad_no_local).
@@ -113,12 +108,11 @@ def make_actor_critic(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         actor_encoder = make_encoder(encoder, actor_proprio_dim, seed=seed, **encoder_kwargs)
-        critic_encoder = actor_encoder.with_proprio_dim(critic_proprio_dim)
+        critic_encoder = actor_encoder.with_proprio_dim(critic_proprio_dim, gumbel=False)
         emb = actor_encoder.output_dim
-        policy_mlp = MLP(
-            actor_proprio_dim + emb, action_dim, num_cells=list(MLP_HIDDEN), activation_class=nn.ELU
-        )
-        value_mlp = MLP(critic_proprio_dim + emb, 1, num_cells=list(MLP_HIDDEN), activation_class=nn.ELU)
+        hidden = list(MLP_HIDDEN)
+        policy_mlp = MLP(actor_proprio_dim + emb, action_dim, num_cells=hidden, activation_class=nn.ELU)
+        value_mlp = MLP(critic_proprio_dim + emb, 1, num_cells=hidden, activation_class=nn.ELU)
         scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=0.0)
     backbone = TensorDictSequential(
         terrain_encoder_module(actor_encoder, map_key, proprio_key, embedding_key, gumbel_noise_key),
@@ -132,12 +126,11 @@ def make_actor_critic(
         distribution_class=IndependentNormal,
         return_log_prob=True,
     )
-    critic_in = [critic_map_key, critic_proprio_key]
-    critic_out = [value_key]
-    if critic_encoder.uses_gumbel:
-        critic_in.append(critic_gumbel_noise_key)
-        critic_out.append(critic_gumbel_noise_key)
-    critic = ValueOperator(CriticNet(critic_encoder, value_mlp), in_keys=critic_in, out_keys=critic_out)
+    critic = ValueOperator(
+        CriticNet(critic_encoder, value_mlp),
+        in_keys=[critic_map_key, critic_proprio_key],
+        out_keys=[value_key],
+    )
     if device is not None:
         actor.to(device)
         critic.to(device)
@@ -159,7 +152,6 @@ def update_batchnorm_stats(
         raise ValueError(f"{type(module).__name__} contains no FeatureCNN")
     flat = height_map.reshape(-1, *height_map.shape[-3:])
     if max_samples is not None and flat.shape[0] > max_samples:
-        step = flat.shape[0] // max_samples
-        flat = flat[::step][:max_samples]
+        flat = flat[:: flat.shape[0] // max_samples][:max_samples]
     for cnn in cnns.values():
         cnn.update_running_stats(flat)

@@ -48,14 +48,17 @@ class TerrainEncoder(nn.Module):
     def num_features(self) -> int:
         return self.cnn.num_features
 
-    def with_proprio_dim(self, proprio_dim: int) -> TerrainEncoder:
+    def with_proprio_dim(self, proprio_dim: int, gumbel: bool | None = None) -> TerrainEncoder:
         """A twin that shares every terrain module (CNN, scores, query, attention) but owns a fresh
-        ``Linear(proprio_dim, D)`` projection: how actor (96) and critic (99) share one encoder."""
+        ``Linear(proprio_dim, D)`` projection: how actor (96) and critic (99) share one encoder.
+        ``gumbel=False`` makes the twin use hard top-K in every mode (None: as this encoder)."""
         twin = copy.copy(self)
         twin._parameters = dict(self._parameters)
         twin._buffers = dict(self._buffers)
         twin._modules = dict(self._modules)
         twin.proprio_dim = proprio_dim
+        if gumbel is not None:
+            twin.uses_gumbel = self.uses_gumbel and gumbel
         if self.proprio_proj is not None:
             ref = self.proprio_proj.weight
             twin.proprio_proj = nn.Linear(proprio_dim, self.embed_dim, device=ref.device, dtype=ref.dtype)
@@ -190,7 +193,7 @@ class GLADEncoder(TerrainEncoder):
                 attention["global_weights"] = beta
         noise = None
         if self.local_branch:
-            if self.training:
+            if self.training and self.uses_gumbel:
                 noise = self.draw_gumbel(lead, feats.device) if gumbel_noise is None else gumbel_noise
                 noise = noise.reshape(-1, self.num_features)
             scores = self.saliency(feats).squeeze(-1)

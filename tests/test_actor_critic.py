@@ -1,0 +1,189 @@
+"""Actor-critic graph: keys, shared encoder, stored Gumbel noise, TensorDict composition, large batches."""
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from glad_rl.modules import (
+    ENCODERS,
+    GLADEncoder,
+    make_actor_critic,
+    terrain_encoder_module,
+    update_batchnorm_stats,
+)
+
+
+def _obs(batch, seed=0, map_shape=(33, 21), actor_dim=96, critic_dim=99):
+    gen = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "height_map": torch.randn(*batch, *map_shape, 3, generator=gen),
+            "proprio": torch.randn(*batch, actor_dim, generator=gen),
+            "critic_height_map": torch.randn(*batch, *map_shape, 3, generator=gen),
+            "critic_proprio": torch.randn(*batch, critic_dim, generator=gen),
+        },
+        batch,
+    )
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_actor_and_critic_write_their_keys(name):
+    actor, critic = make_actor_critic(name)
+    td = _obs((2, 3))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+        critic(td)
+    assert td["action"].shape == td["loc"].shape == td["scale"].shape == (2, 3, 29)
+    assert td["action_log_prob"].shape == (2, 3)
+    assert td["state_value"].shape == (2, 3, 1)
+    assert ("gumbel_noise" in td.keys()) == (name in ("glad", "glad_no_global"))
+    assert torch.isfinite(td["state_value"]).all()
+
+
+def test_actor_and_critic_share_the_terrain_modules_but_not_the_projection():
+    actor, critic = make_actor_critic("glad")
+    actor_params = {id(p) for p in actor.parameters()}
+    enc = critic.module.encoder
+    for shared in (enc.cnn, enc.saliency, enc.global_logit, enc.query, enc.attention):
+        assert all(id(p) in actor_params for p in shared.parameters())
+    assert enc.proprio_proj.in_features == 99
+    assert all(id(p) not in actor_params for p in enc.proprio_proj.parameters())
+
+
+def test_construction_is_seeded_and_leaves_global_rng_alone():
+    state = torch.random.get_rng_state()
+    a1, _ = make_actor_critic("glad", seed=5)
+    assert torch.equal(state, torch.random.get_rng_state())
+    a2, _ = make_actor_critic("glad", seed=5)
+    a3, _ = make_actor_critic("glad", seed=6)
+    for p1, p2 in zip(a1.parameters(), a2.parameters(), strict=True):
+        assert torch.equal(p1, p2)
+    assert not all(torch.equal(p1, p3) for p1, p3 in zip(a1.parameters(), a3.parameters(), strict=True))
+
+
+def test_stored_gumbel_noise_is_reused_by_the_loss_rerun():
+    actor, _ = make_actor_critic("glad")
+    td = _obs((16,))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+        replay = actor.get_dist(td.clone()).log_prob(td["action"])
+        fresh = actor.get_dist(td.exclude("gumbel_noise")).log_prob(td["action"])
+    torch.testing.assert_close(replay, td["action_log_prob"], atol=1e-5, rtol=0)
+    assert not torch.allclose(fresh, td["action_log_prob"], atol=1e-5, rtol=0)  # the noise matters
+
+
+def test_critic_is_deterministic_in_train_mode():
+    _, critic = make_actor_critic("glad")
+    td = _obs((8,))
+    assert critic.training
+    with torch.no_grad():
+        first = critic(td.clone())["state_value"]
+        second = critic(td.clone())["state_value"]
+    assert torch.equal(first, second)
+
+
+def test_eval_mode_actor_is_deterministic():
+    actor, _ = make_actor_critic("glad")
+    actor.eval()
+    td = _obs((4,))
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        a = actor(td.clone())["action"]
+        b = actor(td.clone())["action"]
+    assert torch.equal(a, b)
+    torch.testing.assert_close(a, actor(td.clone())["loc"])
+
+
+def test_custom_keys_inside_a_tensordict_sequential():
+    enc = GLADEncoder(7, k=8).train()
+    head = torch.nn.Linear(128, 2)
+    seq = TensorDictSequential(
+        terrain_encoder_module(enc, ("obs", "map"), ("obs", "prop"), ("latent", "terrain"), ("aux", "noise")),
+        TensorDictModule(head, in_keys=[("latent", "terrain")], out_keys=["out"]),
+    )
+    gen = torch.Generator().manual_seed(0)
+    td = TensorDict(
+        {"obs": {"map": torch.randn(5, 33, 21, 3, generator=gen), "prop": torch.randn(5, 7, generator=gen)}},
+        [5],
+    )
+    seq(td)
+    assert td["out"].shape == (5, 2) and td["aux", "noise"].shape == (5, 187)
+    first = td["out"].clone()
+    seq(td)  # the stored noise is re-used: identical output
+    assert torch.equal(first, td["out"])
+
+
+def test_make_actor_critic_custom_keys():
+    actor, critic = make_actor_critic(
+        "ame_gc",
+        actor_proprio_dim=10,
+        critic_proprio_dim=12,
+        action_dim=3,
+        proprio_key=("policy", "prop"),
+        map_key=("policy", "map"),
+        critic_proprio_key=("critic", "prop"),
+        critic_map_key=("critic", "map"),
+        value_key="v",
+    )
+    gen = torch.Generator().manual_seed(0)
+    td = TensorDict(
+        {
+            "policy": {
+                "prop": torch.randn(4, 10, generator=gen),
+                "map": torch.randn(4, 33, 21, 3, generator=gen),
+            },
+            "critic": {
+                "prop": torch.randn(4, 12, generator=gen),
+                "map": torch.randn(4, 33, 21, 3, generator=gen),
+            },
+        },
+        [4],
+    )
+    with torch.no_grad():
+        actor(td)
+        critic(td)
+    assert td["action"].shape == (4, 3) and td["v"].shape == (4, 1)
+
+
+def test_unknown_encoder_name_raises_listing_valid():
+    with pytest.raises(ValueError, match="glad_no_local"):
+        make_actor_critic("gladx")
+
+
+def test_update_batchnorm_stats_changes_only_running_stats():
+    actor, critic = make_actor_critic("glad")
+    td = _obs((6, 5))
+    cnn = critic.module.encoder.cnn
+    before = cnn.bn2.running_var.clone()
+    params = [p.clone() for p in actor.parameters()]
+    update_batchnorm_stats(actor, td["height_map"], max_samples=8)
+    assert not torch.equal(before, cnn.bn2.running_var)  # shared CNN: the critic sees it too
+    assert all(torch.equal(a, b) for a, b in zip(params, actor.parameters(), strict=True))
+    with pytest.raises(ValueError, match="max_samples"):
+        update_batchnorm_stats(actor, td["height_map"], max_samples=0)
+    with pytest.raises(ValueError, match="no FeatureCNN"):
+        update_batchnorm_stats(torch.nn.Linear(2, 2), td["height_map"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_whole_rollout_batch_passes(name):
+    """4096 envs x 24 steps = 98,304 rows through policy and value (beyond fused-attention's 65,535).
+
+    A reduced map and width keep this within the CPU test budget; the row count is the real one."""
+    n = 4096 * 24
+    small = {"map_shape": (9, 5), "embed_dim": 16, "num_heads": 4}
+    if name.startswith("glad") and name != "glad_no_local":
+        small["k"] = 4
+    if name == "ame_gc":
+        small["global_hidden"] = (16, 8)
+    actor, critic = make_actor_critic(name, actor_proprio_dim=8, critic_proprio_dim=9, action_dim=3, **small)
+    td = _obs((n,), map_shape=(9, 5), actor_dim=8, critic_dim=9)
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        actor(td)
+        critic(td)
+        chunk = critic(td[:1000].clone())["state_value"]
+    assert td["action_log_prob"].shape == (n,) and torch.isfinite(td["action_log_prob"]).all()
+    assert td["state_value"].shape == (n, 1)
+    torch.testing.assert_close(td["state_value"][:1000], chunk, atol=1e-5, rtol=1e-5)

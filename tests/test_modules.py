@@ -1,0 +1,240 @@
+"""Terrain encoders: shapes, attention invariants, Gumbel top-K, BatchNorm policy, input errors."""
+
+import pytest
+import torch
+from torch import nn
+
+from glad_rl.modules import (
+    ENCODERS,
+    AMEEncoder,
+    AMEGCEncoder,
+    FeatureCNN,
+    GLADEncoder,
+    OneQueryAttention,
+    make_encoder,
+)
+
+P = 96
+OUTPUT_DIMS = {"glad": 128, "ame": 64, "ame_gc": 192, "glad_no_global": 64, "glad_no_local": 64}
+
+
+def _inputs(batch=(3,), seed=0):
+    gen = torch.Generator().manual_seed(seed)
+    return torch.randn(*batch, 33, 21, 3, generator=gen), torch.randn(*batch, P, generator=gen)
+
+
+def _encoder(name, **kw):
+    torch.manual_seed(0)
+    return make_encoder(name, P, **kw)
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+@pytest.mark.parametrize("train", [True, False])
+def test_shapes_every_encoder_both_modes(name, train):
+    enc = _encoder(name).train(train)
+    hmap, proprio = _inputs(batch=(2, 3))
+    out, att = enc(hmap, proprio, return_attention=True)
+    assert out.shape == (2, 3, OUTPUT_DIMS[name]) == (2, 3, enc.output_dim)
+    assert torch.isfinite(out).all()
+    n = enc.num_features
+    if "global_weights" in att:
+        assert att["global_weights"].shape == (2, 3, n)
+    assert ("global_weights" in att) == (name in ("glad", "glad_no_local"))
+    if name == "glad_no_local":
+        assert "local_indices" not in att
+    else:
+        m = enc.k if name.startswith("glad") else n
+        assert att["local_indices"].shape == att["local_weights"].shape == (2, 3, m)
+        assert att["local_indices"].dtype == torch.int64
+        torch.testing.assert_close(att["local_weights"].sum(-1), torch.ones(2, 3))
+    assert enc(hmap, proprio).shape == out.shape
+
+
+def test_feature_counts_follow_the_paper():
+    assert GLADEncoder(P).num_features == 187  # 17 x 11
+    assert AMEEncoder(P).num_features == 33 * 21  # one feature per scan point
+    assert AMEEncoder(P, stride=2, convolve_coordinates=True).num_features == 187
+
+
+def test_global_weights_sum_to_one_and_context_in_convex_hull():
+    enc = _encoder("glad").eval()
+    hmap, proprio = _inputs(batch=(4,))
+    out, att = enc(hmap, proprio, return_attention=True)
+    beta = att["global_weights"]
+    assert (beta >= 0).all()
+    torch.testing.assert_close(beta.sum(-1), torch.ones(4))
+    feats = enc.cnn(hmap)
+    context = out[:, :64]
+    torch.testing.assert_close(context, torch.einsum("bn,bnd->bd", beta, feats))
+    assert (context <= feats.amax(1) + 1e-6).all() and (context >= feats.amin(1) - 1e-6).all()
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_eval_mode_is_deterministic(name):
+    enc = _encoder(name).eval()
+    hmap, proprio = _inputs()
+    a, att_a = enc(hmap, proprio, return_attention=True)
+    b, att_b = enc(hmap, proprio, return_attention=True)
+    assert torch.equal(a, b)
+    for key in att_a:
+        assert torch.equal(att_a[key], att_b[key])
+
+
+def test_eval_topk_is_hard_topk_of_saliency():
+    enc = _encoder("glad").eval()
+    hmap, proprio = _inputs()
+    _, att = enc(hmap, proprio, return_attention=True)
+    scores = enc.saliency(enc.cnn(hmap)).squeeze(-1)
+    expected = scores.topk(enc.k, dim=-1).indices
+    assert torch.equal(att["local_indices"].sort(-1).values, expected.sort(-1).values)
+
+
+def test_k_equal_n_attends_over_every_feature():
+    enc = _encoder("glad", k=187).eval()
+    hmap, proprio = _inputs()
+    _, att = enc(hmap, proprio, return_attention=True)
+    for row in att["local_indices"]:
+        assert torch.equal(row.sort().values, torch.arange(187))
+    assert (att["local_weights"] > 0).all()
+
+
+def test_train_mode_saliency_gets_gradient_through_straight_through_weights():
+    enc = _encoder("glad").train()
+    hmap, proprio = _inputs(batch=(8,))
+    out = enc(hmap, proprio)
+    (out**2).sum().backward()
+    grad = enc.saliency.weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+def test_train_mode_selection_varies_with_gumbel_noise():
+    enc = _encoder("glad").train()
+    hmap, proprio = _inputs(batch=(4,))
+    _, first = enc(hmap, proprio, return_attention=True)
+    _, second = enc(hmap, proprio, return_attention=True)
+    assert not torch.equal(first["local_indices"].sort(-1).values, second["local_indices"].sort(-1).values)
+
+
+def test_given_gumbel_noise_reproduces_the_selection_and_output():
+    enc = _encoder("glad").train()
+    hmap, proprio = _inputs(batch=(4,))
+    noise = enc.draw_gumbel(torch.Size([4]), torch.device("cpu"))
+    a, att_a = enc(hmap, proprio, return_attention=True, gumbel_noise=noise)
+    b, att_b = enc(hmap, proprio, return_attention=True, gumbel_noise=noise)
+    assert torch.equal(a, b) and torch.equal(att_a["local_indices"], att_b["local_indices"])
+    emb, used = enc.encode(hmap, proprio, noise)
+    assert torch.equal(used, noise) and torch.equal(emb, a)
+
+
+def test_gumbel_generator_is_seeded():
+    a, b = GLADEncoder(P, seed=3), GLADEncoder(P, seed=3)
+    shape, cpu = torch.Size([2]), torch.device("cpu")
+    assert torch.equal(a.draw_gumbel(shape, cpu), b.draw_gumbel(shape, cpu))
+    assert not torch.equal(a.draw_gumbel(shape, cpu), GLADEncoder(P, seed=4).draw_gumbel(shape, cpu))
+
+
+def test_changing_k_at_inference():
+    enc = _encoder("glad").eval()
+    hmap, proprio = _inputs()
+    for k in (1, 16, 64, 187):
+        enc.k = k
+        out, att = enc(hmap, proprio, return_attention=True)
+        assert out.shape == (3, 128) and att["local_indices"].shape == (3, k)
+
+
+@pytest.mark.parametrize("k", [0, -1, 188])
+def test_bad_k_raises_naming_k_and_n(k):
+    with pytest.raises(ValueError, match=f"K={k}.*N=187"):
+        GLADEncoder(P, k=k)
+    enc = GLADEncoder(P)
+    with pytest.raises(ValueError, match=f"K={k}.*N=187"):
+        enc.k = k
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_bad_map_shape_raises_naming_shape(name):
+    enc = _encoder(name)
+    with pytest.raises(ValueError, match=r"\(2, 32, 21, 3\)"):
+        enc(torch.zeros(2, 32, 21, 3), torch.zeros(2, P))
+    with pytest.raises(ValueError, match=r"\(2, 33, 21, 2\)"):
+        enc(torch.zeros(2, 33, 21, 2), torch.zeros(2, P))
+
+
+def test_bad_proprio_shape_raises():
+    with pytest.raises(ValueError, match=r"\(2, 95\)"):
+        GLADEncoder(P)(torch.zeros(2, 33, 21, 3), torch.zeros(2, 95))
+
+
+def test_unknown_encoder_lists_valid_names():
+    with pytest.raises(ValueError, match="ame_gc.*glad_no_global"):
+        make_encoder("transformer", P)
+
+
+def test_ablations_drop_their_branch():
+    no_global = GLADEncoder(P, global_branch=False)
+    no_local = GLADEncoder(P, local_branch=False)
+    assert no_global.global_logit is None and no_global.uses_gumbel
+    assert not hasattr(no_local, "attention") and no_local.proprio_proj is None and not no_local.uses_gumbel
+    hmap, proprio = _inputs()
+    out, att = no_local.eval()(hmap, proprio, return_attention=True)
+    torch.testing.assert_close(out, torch.einsum("bn,bnd->bd", att["global_weights"], no_local.cnn(hmap)))
+    with pytest.raises(ValueError):
+        GLADEncoder(P, global_branch=False, local_branch=False)
+
+
+def test_one_query_attention_matches_nn_multihead_attention():
+    torch.manual_seed(0)
+    ref = nn.MultiheadAttention(64, 16, batch_first=True)
+    nn.init.normal_(ref.in_proj_bias)  # non-zero biases exercise the folded key/value bias terms
+    ours = OneQueryAttention(64, 16)
+    ours.load_state_dict(ref.state_dict())
+    query, feats = torch.randn(5, 64), torch.randn(5, 40, 64)
+    expected, expected_w = ref(query.unsqueeze(1), feats, feats, need_weights=True)
+    out, weights = ours(query, feats)
+    torch.testing.assert_close(out, expected.squeeze(1), atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(weights, expected_w.squeeze(1), atol=1e-6, rtol=1e-4)
+
+
+def test_feature_cnn_grid_alignment_and_positions():
+    cnn = FeatureCNN()
+    assert cnn.grid_shape == (17, 11) and cnn.feature_xy.shape == (187, 2)
+    torch.testing.assert_close(cnn.feature_xy[0], torch.tensor([-0.8, -0.5]))
+    torch.testing.assert_close(cnn.feature_xy[-1], torch.tensor([0.8, 0.5]))
+    xs = torch.linspace(-0.8, 0.8, 33)
+    ys = torch.linspace(-0.5, 0.5, 21)
+    grid = torch.stack([*torch.meshgrid(xs, ys, indexing="ij"), torch.zeros(33, 21)], dim=-1)
+    torch.testing.assert_close(cnn.cell_points(grid[None])[0, :, :2], cnn.feature_xy)
+
+
+def test_feature_cnn_is_spatially_aligned():
+    cnn = FeatureCNN().eval()
+    base = torch.randn(1, 33, 21, 3, generator=torch.Generator().manual_seed(1))
+    bumped = base.clone()
+    a, b = 8, 5
+    bumped[0, 2 * a, 2 * b, 2] += 1.0  # a bump on the scan point under feature (a, b)
+    change = (cnn(bumped) - cnn(base)).abs().sum(-1).reshape(17, 11)
+    rows, cols = torch.nonzero(change > 0, as_tuple=True)
+    assert change[a, b] > 0
+    # receptive field: conv1 (k5, s2) reaches +-1 cell, conv2 (k3) one more
+    assert (rows - a).abs().max() <= 2 and (cols - b).abs().max() <= 2
+
+
+def test_batchnorm_uses_running_stats_in_train_mode_until_updated():
+    cnn = FeatureCNN().train()
+    hmap = torch.randn(6, 33, 21, 3, generator=torch.Generator().manual_seed(2)) + 2.0
+    full = cnn(hmap)
+    torch.testing.assert_close(cnn(hmap[:2]), full[:2])  # no batch statistics: rows are independent
+    assert cnn.training and not cnn.bn1.training and not cnn.bn2.training
+    before = cnn.bn1.running_mean.clone()
+    cnn.update_running_stats(hmap)
+    assert not torch.equal(before, cnn.bn1.running_mean)
+    assert not cnn.bn1.training and not cnn.bn2.training
+    assert not torch.allclose(cnn(hmap), full)
+
+
+def test_ame_gc_global_feature_is_max_pooled_mlp():
+    enc = AMEGCEncoder(P).eval()
+    hmap, proprio = _inputs()
+    out = enc(hmap, proprio)
+    feats, _ = enc._local_features(hmap, proprio)
+    torch.testing.assert_close(out[:, 64:], enc.global_mlp(feats).amax(1))
