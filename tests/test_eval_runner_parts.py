@@ -10,18 +10,11 @@ from glad_rl.eval.courses import (
     EvalConfig,
     _judge,
     default_time_limit,
-    quat_rotate_inverse,
+    foothold_base_xy,
     touchdown_metrics,
-    yaw_frame_quat,
 )
 from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.modules import make_actor_critic
-
-
-def _yaw_quat(yaw):
-    yaw = torch.as_tensor(yaw, dtype=torch.float32)
-    z = torch.zeros_like(yaw)
-    return torch.stack([torch.cos(yaw / 2), z, z, torch.sin(yaw / 2)], -1)
 
 
 def test_time_limits_and_config_validation():
@@ -34,21 +27,13 @@ def test_time_limits_and_config_validation():
         EvalConfig(hole_fraction=1.0).validate()
 
 
-def test_quaternion_helpers():
-    q = _yaw_quat([math.pi / 2, 0.3])
-    v = torch.tensor([[1.0, 0.0, 0.0], [1.0, 2.0, 3.0]])
-    out = quat_rotate_inverse(q, v)
-    torch.testing.assert_close(out[0], torch.tensor([0.0, -1.0, 0.0]), atol=1e-6, rtol=0)  # world x = base -y
-    c, s = math.cos(0.3), math.sin(0.3)
-    torch.testing.assert_close(out[1], torch.tensor([c * 1 + s * 2, -s * 1 + c * 2, 3.0]))
-    # a pitched + yawed base: the heading frame keeps only the yaw
-    pitch = torch.tensor([[math.cos(0.2), 0.0, math.sin(0.2), 0.0]])
-    yawed = _yaw_quat([0.7])
-    w1, x1, y1, z1 = yawed.unbind(-1)
-    w2, x2, y2, z2 = pitch.unbind(-1)
-    prod = torch.stack([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2], -1)
-    torch.testing.assert_close(yaw_frame_quat(prod), yawed, atol=1e-6, rtol=0)
+def test_foothold_in_heading_frame():
+    base = torch.tensor([[1.0, 2.0, 0.8], [0.0, 0.0, 0.8]])
+    feet = torch.tensor([[[1.0, 3.0, 0.0], [2.0, 2.0, 0.1]], [[0.3, 0.4, 0.0], [0.0, 0.0, 0.0]]])
+    out = foothold_base_xy(feet, base, torch.tensor([math.pi / 2, 0.0]))
+    # heading +y: a foot 1 m along world +y is 1 m ahead; 1 m along world +x is 1 m to the right (-y)
+    torch.testing.assert_close(out[0], torch.tensor([[1.0, 0.0], [0.0, -1.0]]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(out[1], torch.tensor([[0.3, 0.4], [0.0, 0.0]]))
 
 
 def test_judge_uses_finish_line_and_first_failure():

@@ -28,6 +28,7 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
+from glad_rl.envs.rotations import yaw_from_quat
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics
 from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.eval.tables import CourseRun
@@ -91,19 +92,15 @@ class EvalConfig:
             raise ValueError(f"hole fraction must be in [0, 1), got {self.hole_fraction}")
 
 
-def quat_rotate_inverse(quat_wxyz: torch.Tensor, vec: torch.Tensor) -> torch.Tensor:
-    """Rotate world vectors ``vec`` (B, 3) into the frame of ``quat_wxyz`` (B, 4, MuJoCo's w-first)."""
-    w, xyz = quat_wxyz[:, :1], quat_wxyz[:, 1:]
-    t = 2.0 * torch.linalg.cross(xyz, vec, dim=-1)
-    return vec - w * t + torch.linalg.cross(xyz, t, dim=-1)
+def foothold_base_xy(foot_pos_w: torch.Tensor, base_pos_w: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """Feet (B, F, 3) world m -> (B, F, 2) xy in the yaw-aligned base frame the env's map uses.
 
-
-def yaw_frame_quat(quat_wxyz: torch.Tensor) -> torch.Tensor:
-    """(B, 4) quaternion of the heading (yaw-only) frame of ``quat_wxyz``."""
-    w, x, y, z = quat_wxyz.unbind(-1)
-    yaw = torch.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    zero = torch.zeros_like(yaw)
-    return torch.stack([torch.cos(yaw / 2), zero, zero, torch.sin(yaw / 2)], -1)
+    The env's map (``glad_rl.envs.elevation_map``) is laid out in the heading frame (origin at the base,
+    x along the heading ``yaw`` (B,) rad, z up), so the foothold goes through the same 2-D rotation.
+    """
+    rel = foot_pos_w[..., :2] - base_pos_w[:, None, :2]
+    c, s = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
+    return torch.stack((c * rel[..., 0] + s * rel[..., 1], -s * rel[..., 0] + c * rel[..., 1]), dim=-1)
 
 
 def touchdown_metrics(attention: dict[str, torch.Tensor], cell_xy: torch.Tensor, touchdown: torch.Tensor,
@@ -134,21 +131,25 @@ def touchdown_metrics(attention: dict[str, torch.Tensor], cell_xy: torch.Tensor,
 
 
 def _finish_x(env: EnvBase) -> torch.Tensor:
-    """(num_envs,) world x (m) of each robot's finish line, from the env's test-course layout."""
-    finish = getattr(env, "finish_x", None)
-    if finish is None:
-        raise ValueError("the env exposes no per-robot finish_x: build it on a test course ('a'..'d')")
-    return torch.as_tensor(finish, dtype=torch.float32, device=env.device).reshape(-1)
+    """(num_envs,) world x (m) of each robot's finish line: its course instance's ``finish_x``.
+
+    Robot ``i`` runs on instance ``env.types[i]`` of the env's ``TestCourseSet`` (``env.scene.course``).
+    """
+    course = getattr(getattr(env, "scene", None), "course", None)
+    if course is None:
+        raise ValueError("the env has no test course (scene.course is None): build it with terrain 'a'..'d'")
+    finish = torch.as_tensor(course.finish_x, dtype=torch.float32, device=env.device)
+    return finish[env.types]
 
 
-def _base_quat(env: EnvBase) -> torch.Tensor:
-    """(num_envs, 4) base orientation, w-first, from the backend's free joint (``qpos[:, 3:7]``)."""
-    return env.backend.qpos[:, 3:7]
+def _base_yaw(env: EnvBase) -> torch.Tensor:
+    """(num_envs,) base heading (rad) from the backend's free-joint quaternion (``qpos[:, 3:7]``, wxyz)."""
+    return yaw_from_quat(env.backend.qpos[:, 3:7])
 
 
 def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_limit_s: float,
                hole_fraction: float = 0.0, map_key: str = "height_map", with_attention: bool = True,
-               yaw_only_map: bool = True, progress: Callable[[int], None] | None = None) -> CourseRun:
+               progress: Callable[[int], None] | None = None) -> CourseRun:
     """Run every robot of ``env`` (a test-course env) once; see the module docstring for success.
 
     Args:
@@ -157,7 +158,6 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
         time_limit_s: robots not across the line after this many seconds fail (``"time_limit"``).
         hole_fraction: knock out this fraction of the actor's map cells each step, then fill them with
             :func:`glad_rl.modules.fill_map_holes` before the policy sees the map.
-        yaw_only_map: the env's map frame is the base's heading frame (yaw only); False: full base frame.
         progress: called with the number of steps done after each step (a progress bar's ``update``).
     """
     n = env.batch_size[0]
@@ -180,7 +180,7 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy.module(td)
         if probe is not None and (td.get("touchdown").any(-1) & active).any():
-            _record(recorded, probe, td, env, active, yaw_only_map)
+            _record(recorded, probe, td, env, active)
         td_step, td = env.step_and_maybe_reset(td)
         _judge(td_step.get("next"), finish_x, active, success, cause)
         if progress is not None:
@@ -197,16 +197,12 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
 
 
 def _record(recorded: dict[str, list[torch.Tensor]], probe: AttentionProbe, td: TensorDictBase, env: EnvBase,
-            active: torch.Tensor, yaw_only_map: bool) -> None:
+            active: torch.Tensor) -> None:
     """Append the metrics of this step's touchdowns (robots on their first attempt) to ``recorded``."""
     attention, height_map = probe(td)
     if "local_weights" not in attention:  # no local branch (GLAD w/o local attention)
         return
-    quat = _base_quat(env)
-    if yaw_only_map:
-        quat = yaw_frame_quat(quat)
-    rel = td.get("foot_pos_w") - td.get("base_pos_w").unsqueeze(1)  # (B, 2, 3) world
-    foot_b = torch.stack([quat_rotate_inverse(quat, rel[:, f]) for f in range(rel.shape[1])], 1)[..., :2]
+    foot_b = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), _base_yaw(env))
     cell_xy = probe.encoder.cnn.cell_points(height_map)[..., :2]
     for m, v in touchdown_metrics(attention, cell_xy, td.get("touchdown"), foot_b, active).items():
         recorded[m].append(v)

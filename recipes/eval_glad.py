@@ -1,0 +1,95 @@
+"""Evaluate checkpoints on the test courses: success (Table I) and attention–foothold metrics (Table II).
+
+Protocol (paper, "Unseen Terrain Performance"): per course and seed, ``--instances`` distinct course
+instances and ``--robots`` robots in parallel, all starting facing +x with a fixed forward command
+(1.0 m/s on a/b, 0.8 m/s on c/d, no lateral or yaw command); success = crossing the finish line,
+10 m past the start line, without a fall or non-foot contact within the time limit (default 2 x the
+course time at the commanded speed: 20 s on a/b, 25 s on c/d). GLAD-family checkpoints are run at
+every K of ``--k`` (changed at inference only, as in Table II).
+
+    python recipes/eval_glad.py --checkpoint runs/glad/checkpoints/last.pt --out runs/eval      # paper scale
+    python recipes/eval_glad.py --checkpoint CKPT --robots 4 --instances 2 --seeds 1 --courses a \\
+        --time-limit 2 --out /tmp/eval                                                           # smoke test
+
+Writes ``success.md`` / ``attention.md`` (markdown tables), ``success.csv`` / ``attention.csv`` and
+``results.json`` under ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from glad_rl.eval.policy import load_eval_policies
+
+from glad_rl.eval.courses import COURSE_VX, COURSES, EvalConfig, default_time_limit, evaluate
+from glad_rl.eval.tables import write_tables
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", nargs="+", required=True, help="one or more PPO checkpoints (.pt)")
+    p.add_argument("--label", nargs="*", default=None, help="table row names, one per checkpoint")
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--courses", default=",".join(COURSES), help="comma-separated subset of a,b,c,d")
+    p.add_argument("--seeds", type=int, default=5, help="number of evaluation seeds (paper: 5)")
+    p.add_argument("--seed-base", type=int, default=0, help="first seed; seeds are seed_base .. +seeds-1")
+    p.add_argument("--instances", type=int, default=64, help="course instances per seed (paper: 64)")
+    p.add_argument("--robots", type=int, default=512, help="robots in parallel per course (paper: 512)")
+    p.add_argument("--k", default=None,
+                   help="comma-separated K values for GLAD-family encoders at inference (e.g. 16,32,187); "
+                        "default: the K each checkpoint was trained with")
+    p.add_argument("--time-limit", type=float, default=None,
+                   help="seconds per course for every course (default: 2 x 10 m / commanded vx)")
+    p.add_argument("--holes", type=float, default=0.0,
+                   help="fraction of map cells knocked out each step and refilled by fill_map_holes")
+    p.add_argument("--env-stage", type=int, default=2, choices=(1, 2),
+                   help="env randomisation of this training stage (2: noise, drift, pushes, mass, friction)")
+    p.add_argument("--no-attention", action="store_true", help="skip the attention–foothold metrics")
+    p.add_argument("--out", required=True, help="output directory for the tables")
+    args = p.parse_args(argv)
+    args.courses = tuple(c.strip() for c in args.courses.split(",") if c.strip())
+    args.k = None if args.k is None else [int(v) for v in args.k.split(",") if v.strip()]
+    for name in ("seeds", "instances", "robots"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if args.label is not None and len(args.label) != len(args.checkpoint):
+        p.error(f"--label needs one name per checkpoint ({len(args.checkpoint)}), got {len(args.label)}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    args = parse_args(argv)
+    cfg = EvalConfig(courses=args.courses, seeds=tuple(range(args.seed_base, args.seed_base + args.seeds)),
+                     time_limit_s=args.time_limit, hole_fraction=args.holes,
+                     attention_metrics=not args.no_attention)
+    cfg.validate()
+    policies = load_eval_policies(args.checkpoint, device=args.device, ks=args.k, labels=args.label)
+
+    from glad_rl.envs import make_env  # the env stack is heavy: import once the arguments are valid
+
+    def course_env(course: str, seed: int):
+        limit = cfg.time_limit_s or default_time_limit(course)
+        return make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage, terrain=course,
+                        device=args.device, seed=seed, course_seed=seed, course_instances=args.instances,
+                        episode_length_s=limit + 1.0, fixed_command=(COURSE_VX[course], 0.0, 0.0))
+
+    runs = evaluate(policies, course_env, cfg)
+    meta = {"argv": sys.argv if argv is None else ["recipes/eval_glad.py", *argv],
+            "checkpoints": args.checkpoint, "backend": args.backend, "device": args.device,
+            "robots": args.robots, "instances": args.instances, "seeds": list(cfg.seeds),
+            "env_stage": args.env_stage, "hole_fraction": args.holes,
+            "command_vx": {c: COURSE_VX[c] for c in cfg.courses},
+            "time_limit_s": {c: cfg.time_limit_s or default_time_limit(c) for c in cfg.courses},
+            "success_rule": "base x >= finish_x during the first episode, no fall / non-foot contact / "
+                            "termination before, within the time limit"}
+    paths = write_tables(runs, args.out, meta)
+    print(paths["success.md"].read_text())
+    if (args.out and not args.no_attention):
+        print(paths["attention.md"].read_text())
+    return {name: str(p) for name, p in paths.items()}
+
+
+if __name__ == "__main__":
+    main()
