@@ -30,6 +30,7 @@ START_PLATFORM = 2.0  # m of flat ground before start_x (ours)
 FINISH_PLATFORM = 2.0  # m of flat ground after finish_x (ours)
 PLATFORM_WIDTH = 2.0  # m, y extent of start/finish platforms; 0.5 m of pit separates lanes (ours)
 _MARGIN = 0.5  # m of pit before the start platform and after the finish platform
+_LAST_CLEARANCE = 0.35  # m, no foothold centre closer than this to the finish line: a real last gap
 
 
 @dataclass
@@ -87,7 +88,7 @@ def _course_a(canvas, x0, y_lane, rng):
     transition drawn in [4, 6] m, then a single row on the lane axis, 0.30-0.40 m apart (ours)."""
     transition = rng.uniform(4.0, 6.0)
     centres, s, side = [], 0.2, 1.0
-    while s < COURSE_LENGTH - 0.1:
+    while s < COURSE_LENGTH - _LAST_CLEARANCE:
         alternating = s < transition
         y = y_lane + (0.15 * side if alternating else 0.0)
         centres.append(_stone(canvas, x0 + s, y))
@@ -99,7 +100,7 @@ def _course_a(canvas, x0, y_lane, rng):
 def _course_b(canvas, x0, y_lane, rng):
     """Single row, stones 0.30-0.40 m apart along x, lateral offsets uniform in +-0.15 m (ours)."""
     centres, s = [], 0.2
-    while s < COURSE_LENGTH - 0.1:
+    while s < COURSE_LENGTH - _LAST_CLEARANCE:
         centres.append(_stone(canvas, x0 + s, y_lane + rng.uniform(-0.15, 0.15)))
         s += rng.uniform(0.30, 0.40)
     return centres, {}
@@ -108,7 +109,7 @@ def _course_b(canvas, x0, y_lane, rng):
 def _course_c(canvas, x0, y_lane, rng):
     """Irregular pentagonal pillars, circumradius 0.10-0.16 m, tops +-0.03 m, scattered by dart throwing
     over |y| <= 1 m with centres at least 0.36 m apart (ours; paper: "randomly distributed")."""
-    candidates = np.stack([x0 + rng.uniform(0.0, COURSE_LENGTH, 4000),
+    candidates = np.stack([x0 + rng.uniform(0.2, COURSE_LENGTH - _LAST_CLEARANCE, 4000),
                            y_lane + rng.uniform(-1.0, 1.0, 4000)], axis=1)
     alive = np.ones(len(candidates), dtype=bool)
     centres = []
@@ -129,7 +130,7 @@ def _course_d(canvas, x0, y_lane, rng):
     amplitude, wavelength = rng.uniform(0.5, 0.8), rng.uniform(4.0, 6.0)
     k = 2 * np.pi / wavelength
     centres, s, side = [], 0.2, 1.0
-    while s < COURSE_LENGTH - 0.1:
+    while s < COURSE_LENGTH - _LAST_CLEARANCE:
         slope = amplitude * k * np.cos(k * s)
         normal = np.array([-slope, 1.0]) / np.hypot(slope, 1.0)
         c = np.array([x0 + s, y_lane + amplitude * np.sin(k * s)]) + 0.12 * side * normal
