@@ -9,7 +9,7 @@ policy step starts the solver cold; this keeps results independent of which thre
 
 Per-env friction and torso mass need per-env models: rollout accepts a list of ``MjModel``. A model copy
 holds its own hfield (e.g. 1000 x 1000 float32 = 4 MB), so copies are made only once a call actually
-randomises a value, and are shared (one model) otherwise.
+randomises a value (beyond float32 round-off of the model's own), and are shared (one model) otherwise.
 """
 
 from __future__ import annotations
@@ -157,7 +157,7 @@ class MujocoCpuBackend:
     def set_friction(self, friction: torch.Tensor) -> None:
         """Sliding friction (num_envs,) of every robot–terrain contact pair (pairs override geom friction)."""
         f = self._check_per_env("friction", friction)
-        if not self._per_env_models and np.all(f[:, None] == self._base_friction[None]):
+        if not self._per_env_models and np.allclose(f[:, None], self._base_friction[None], rtol=1e-6, atol=0):
             return
         self._ensure_per_env_models()
         for m, fi in zip(self._models, f, strict=True):
@@ -166,7 +166,7 @@ class MujocoCpuBackend:
     def set_torso_mass(self, mass_kg: torch.Tensor) -> None:
         """Mass (num_envs,) kg of the torso body (inertia unchanged)."""
         mass = self._check_per_env("mass_kg", mass_kg)
-        if not self._per_env_models and np.all(mass == self._base_torso_mass):
+        if not self._per_env_models and np.allclose(mass, self._base_torso_mass, rtol=1e-6, atol=0):
             return
         self._ensure_per_env_models()
         for m, mi in zip(self._models, mass, strict=True):

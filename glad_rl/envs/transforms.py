@@ -1,0 +1,83 @@
+"""torchrl Transforms of the G1 env: the ten-level terrain curriculum (paper "Training Details")."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.envs.transforms import Transform
+
+__all__ = ["TerrainCurriculum", "update_levels"]
+
+
+def update_levels(levels: torch.Tensor, distance: torch.Tensor, commanded: torch.Tensor,
+                  mask: torch.Tensor, num_levels: int, promote_distance: float,
+                  gen: torch.Generator) -> torch.Tensor:
+    """legged_gym's promote/demote rule, applied where ``mask`` (N,) is set.
+
+    An env that walked (``distance`` (N,) m since spawn) farther than ``promote_distance`` (half a tile)
+    goes up a level; one that walked less than half its ``commanded`` (N,) distance goes down (not below
+    0); one promoted past the top level is sent to a uniformly random level. Returns new levels (N,) int64.
+    """
+    if num_levels < 1:
+        raise ValueError(f"num_levels must be >= 1, got {num_levels}")
+    promote = distance > promote_distance
+    demote = (distance < 0.5 * commanded) & ~promote
+    new = (levels + promote.long() - demote.long()).clamp(min=0)
+    random_level = torch.randint(0, num_levels, levels.shape, device=gen.device, generator=gen)
+    random_level = random_level.to(levels.device)
+    new = torch.where(new >= num_levels, random_level, new)
+    return torch.where(mask, new, levels)
+
+
+class TerrainCurriculum(Transform):
+    """Moves each env's ``terrain_level`` on reset from how far it walked in the episode that ended.
+
+    It records ``episode_distance`` / ``commanded_distance`` / ``terrain_level`` of the last step, and
+    before the base env resets, writes the new ``terrain_level`` of the envs being reset into the reset
+    input (the env spawns them on that level's tile). ``mean_level`` holds the mean level over envs
+    after the last reset (for logging).
+
+    Args:
+        num_levels: levels (default: the base env's ``scene.num_levels``, paper: 10).
+        promote_distance: m (default: half the base env's tile size).
+        seed: seeds the generator of the random level given to envs that clear the top level.
+    """
+
+    def __init__(self, num_levels: int | None = None, promote_distance: float | None = None, seed: int = 0,
+                 level_key: str = "terrain_level", distance_key: str = "episode_distance",
+                 commanded_key: str = "commanded_distance"):
+        super().__init__(in_keys=[], out_keys=[])
+        self.num_levels, self.promote_distance = num_levels, promote_distance
+        self.level_key, self.distance_key, self.commanded_key = level_key, distance_key, commanded_key
+        self._gen = torch.Generator()
+        self._gen.manual_seed(seed)
+        self._last: dict[str, torch.Tensor] | None = None
+        self.mean_level = torch.tensor(float("nan"))
+
+    def _resolve(self) -> tuple[int, float]:
+        num_levels, promote = self.num_levels, self.promote_distance
+        if num_levels is None or promote is None:
+            scene = self.parent.base_env.scene
+            num_levels = scene.num_levels if num_levels is None else num_levels
+            promote = scene.tile_size / 2 if promote is None else promote
+        return num_levels, promote
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        self._last = {k: next_tensordict.get(k).clone()
+                      for k in (self.level_key, self.distance_key, self.commanded_key)}
+        return next_tensordict
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
+        if tensordict is None or self._last is None or "_reset" not in tensordict.keys():
+            return tensordict
+        levels = self._last[self.level_key]
+        mask = tensordict.get("_reset").reshape(levels.shape).to(torch.bool)
+        num_levels, promote = self._resolve()
+        new = update_levels(levels, self._last[self.distance_key], self._last[self.commanded_key], mask,
+                            num_levels, promote, self._gen)
+        tensordict.set(self.level_key, new)
+        return tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        self.mean_level = tensordict_reset.get(self.level_key).float().mean()
+        return tensordict_reset

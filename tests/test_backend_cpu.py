@@ -1,0 +1,100 @@
+"""MujocoCpuBackend: parity with plain mj_step, masked set_state, per-env friction/mass."""
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from glad_rl.envs.backends import PhysicsBackend, make_backend
+from glad_rl.envs.robots import g1
+
+
+@pytest.fixture(scope="module")
+def model():
+    return g1.build_model()
+
+
+def _stand(n, nq):
+    return torch.tensor(g1.STAND_QPOS, dtype=torch.float32).expand(n, nq).clone()
+
+
+def test_protocol_and_parity_with_mj_step(model):
+    n, sub = 3, 5
+    b = make_backend("cpu", model, n, sub, nthread=2)
+    assert isinstance(b, PhysicsBackend)
+    qpos = _stand(n, model.nq)
+    qpos[:, 0] = torch.tensor([0.0, 0.1, 0.2])
+    b.set_state(torch.ones(n, dtype=torch.bool), qpos, torch.zeros(n, model.nv))
+    gen = torch.Generator().manual_seed(0)
+    ctrls = [torch.tensor(g1.STAND_JOINT_POS, dtype=torch.float32) + 0.1 * torch.randn(n, 29, generator=gen)
+             for _ in range(4)]
+    for c in ctrls:
+        b.step(c)
+    # Reference: one MjData per env, mj_step with a cold warmstart at each policy step (as rollout does).
+    for i in range(n):
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos[i].double().numpy()
+        mujoco.mj_forward(model, d)
+        for c in ctrls:
+            d.qacc_warmstart[:] = 0.0
+            d.ctrl[:] = c[i].double().numpy()
+            for _ in range(sub):
+                mujoco.mj_step(model, d)
+        np.testing.assert_allclose(b.qpos[i].numpy(), d.qpos, atol=1e-5)
+        np.testing.assert_allclose(b.qvel[i].numpy(), d.qvel, atol=1e-4)
+        np.testing.assert_allclose(b.sensordata[i].numpy(), d.sensordata, atol=1e-3, rtol=1e-5)
+    assert b.qpos.dtype == torch.float32 and b.qpos.shape == (n, model.nq)
+    b.close()
+
+
+def test_set_state_touches_only_masked_envs(model):
+    n = 4
+    b = make_backend("cpu", model, n, 2)
+    b.set_state(torch.ones(n, dtype=torch.bool), _stand(n, model.nq), torch.zeros(n, model.nv))
+    for _ in range(3):
+        b.step(torch.zeros(n, 29))
+    before = b.qpos.clone()
+    new = _stand(n, model.nq)
+    new[:, 0] = 5.0
+    mask = torch.tensor([True, False, True, False])
+    b.set_state(mask, new, torch.zeros(n, model.nv))
+    assert torch.equal(b.qpos[~mask], before[~mask])
+    assert torch.allclose(b.qpos[mask, 0], torch.tensor(5.0))
+    # sensors are recomputed: foot site x follows the base
+    lay = g1.SensorLayout.from_model(model)
+    assert torch.all(b.sensordata[mask][:, lay.feet_pos][:, 0] > 4.5)
+
+
+def test_per_env_friction_and_torso_mass(model):
+    n = 2
+    b = make_backend("cpu", model, n, 1)
+    base_mass = float(model.body_mass[model.body(g1.TORSO_BODY).id])
+    b.set_torso_mass(torch.full((n,), base_mass))
+    assert b._models[0] is b._models[1] is model  # nothing randomised: one shared model
+    b.set_friction(torch.tensor([0.5, 1.1]))
+    b.set_torso_mass(torch.tensor([base_mass + 2.0, base_mass]))
+    m0, m1 = b._models
+    assert m0 is not m1 and m0 is not model
+    pairs = b._terrain_pairs
+    np.testing.assert_allclose(m0.pair_friction[pairs, :2], 0.5)
+    np.testing.assert_allclose(m1.pair_friction[pairs, :2], 1.1, rtol=1e-6)
+    assert m0.body_mass[model.body(g1.TORSO_BODY).id] == pytest.approx(base_mass + 2.0)
+    assert np.all(model.pair_friction[pairs, 0] == 1.0)  # host model untouched
+    b.step(torch.zeros(n, 29))
+    assert torch.isfinite(b.qpos).all()
+
+
+def test_bad_input(model):
+    with pytest.raises(ValueError, match="num_envs"):
+        make_backend("cpu", model, 0, 5)
+    with pytest.raises(ValueError, match="substeps"):
+        make_backend("cpu", model, 1, 0)
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_backend("bullet", model, 1, 1)
+    b = make_backend("cpu", model, 2, 1)
+    with pytest.raises(ValueError, match="ctrl must have shape"):
+        b.step(torch.zeros(3, 29))
+    with pytest.raises(ValueError, match="friction"):
+        b.set_friction(torch.tensor([1.0, -1.0]))
+    with pytest.raises(ValueError, match="env_mask"):
+        b.set_state(torch.ones(3, dtype=torch.bool), torch.zeros(2, model.nq), torch.zeros(2, model.nv))
