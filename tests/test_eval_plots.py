@@ -23,3 +23,14 @@ def test_plot_attention_from_a_fresh_encoder(tmp_path):
     assert path.is_file() and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="no attention panels"):
         plot_attention([], tmp_path / "x.png")
+
+
+@pytest.mark.slow
+def test_plot_attention_recipe_smoke(tmp_path):
+    import recipes.plot_attention as recipe
+
+    path = recipe.main(["--encoder", "glad", "--terrains", "flat,b", "--steps", "2", "--stage", "1",
+                        "--out", str(tmp_path)])
+    assert path.endswith("attention.png") and (tmp_path / "attention.png").stat().st_size > 10_000
+    with pytest.raises(SystemExit):
+        recipe.parse_args(["--encoder", "glad", "--terrains", "moon", "--out", str(tmp_path)])

@@ -1,9 +1,9 @@
 """Attention pictures like the paper's Fig. 7 ("Interpretable Attention Decomposition").
 
-Each panel shows the robot-centric map from above (base frame, x forward pointing up), the terrain
-height as grey shading, and at every feature's scan location a yellow marker for its global-attention
-weight and a red marker for its local MHA weight (heads averaged), marker size and opacity growing
-with the weight; feet are drawn as blue crosses.
+Each panel shows the robot-centric map from above (yaw-aligned base frame, x forward pointing up, the
+base a cyan triangle), the terrain height as grey shading (light = high), and at every feature's scan
+location a yellow marker for its global-attention weight and a red marker for its local MHA weight
+(heads averaged), marker size and opacity growing with the weight; feet are blue crosses.
 """
 
 from __future__ import annotations
@@ -20,7 +20,10 @@ import torch  # noqa: E402
 
 GLOBAL_COLOUR = "gold"  # paper, Fig. 7: yellow = global attention
 LOCAL_COLOUR = "red"  # paper, Fig. 7: red = local attention
-MAX_MARKER_PT2 = 160.0  # marker area (points^2) of the largest weight in a panel
+#: Marker area (points^2) of a panel's largest weight: global markers under, smaller local ones on top.
+MAX_MARKER_PT2 = {"global": 80.0, "local": 40.0}
+MAX_ALPHA = {"global": 0.75, "local": 1.0}  # global markers stay translucent so the terrain shows
+MIN_HEIGHT_SPAN_M = 0.3  # grey scale spans at least this, so sensor noise on flat ground stays grey
 
 
 @dataclass
@@ -60,9 +63,10 @@ def panel_from_attention(title: str, map_b: torch.Tensor, cell_xy: torch.Tensor,
 def _markers(ax, xy: np.ndarray, weights: np.ndarray, colour: str, label: str) -> None:
     scale = weights / max(float(weights.max()), 1e-12)
     rgba = np.tile(np.array(matplotlib.colors.to_rgba(colour)), (len(weights), 1))
-    rgba[:, 3] = 0.15 + 0.85 * scale  # intensity by weight
+    rgba[:, 3] = MAX_ALPHA[label] * (0.15 + 0.85 * scale)  # intensity by weight
     # plot y (left) to the left of the picture and x (forward) up, like a top view from behind the robot
-    ax.scatter(-xy[:, 1], xy[:, 0], s=4 + MAX_MARKER_PT2 * scale, c=rgba, edgecolors="none", label=label)
+    size = 2 + MAX_MARKER_PT2[label] * scale
+    ax.scatter(-xy[:, 1], xy[:, 0], s=size, c=rgba, edgecolors="none", label=label)
 
 
 def plot_attention(panels: list[AttentionPanel], path: str | Path, columns: int = 4) -> Path:
@@ -77,23 +81,68 @@ def plot_attention(panels: list[AttentionPanel], path: str | Path, columns: int 
     for ax in axes.flat[len(panels):]:
         ax.axis("off")
     for ax, p in zip(axes.flat, panels, strict=False):
-        pts = p.map_b.reshape(-1, 3)
-        ax.scatter(-pts[:, 1], pts[:, 0], c=pts[:, 2], cmap="Greys_r", s=9, marker="s", edgecolors="none")
+        # heights as an image: up = +x (forward), left = +y, so both map axes are flipped
+        x, y = p.map_b[:, 0, 0], p.map_b[0, :, 1]
+        dx, dy = (x[1] - x[0]) / 2, (y[1] - y[0]) / 2
+        z = p.map_b[..., 2]
+        lo, hi = float(np.nanmin(z)), float(np.nanmax(z))
+        mid, half = (lo + hi) / 2, max(hi - lo, MIN_HEIGHT_SPAN_M) / 2
+        ax.imshow(z[::-1, ::-1], cmap="Greys_r", interpolation="nearest", vmin=mid - half, vmax=mid + half,
+                  extent=(-y[-1] - dy, -y[0] + dy, x[0] - dx, x[-1] + dx))
+        ax.scatter([0.0], [0.0], marker="^", c="tab:cyan", edgecolors="black", s=45, zorder=5, label="base")
         if p.global_weights is not None:
             _markers(ax, p.cell_xy, p.global_weights, GLOBAL_COLOUR, "global")
         if p.local_weights is not None:
             _markers(ax, p.cell_xy[p.local_indices], p.local_weights, LOCAL_COLOUR, "local")
         if p.feet_xy is not None:
-            ax.scatter(-p.feet_xy[:, 1], p.feet_xy[:, 0], marker="x", c="tab:blue", s=50, label="feet")
-        ax.set_title(p.title, fontsize=8)
+            ax.scatter(-p.feet_xy[:, 1], p.feet_xy[:, 0], marker="x", c="tab:blue", s=50, zorder=6,
+                       label="feet")
+        ax.set_title(p.title, fontsize=7)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
     handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04, 1, 1))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def collect_panels(module, probe, env, titles: list[str], steps: int, robots: list[int] | None = None,
+                   label: str = "") -> list[AttentionPanel]:
+    """Run ``module`` (deterministic, eval mode) ``steps`` policy steps on ``env`` from a reset, then one
+    panel per robot of ``robots`` (default: all) from the last observation: map, attention, feet.
+
+    Args:
+        module: tensordict policy writing ``"action"``; ``probe``: its :class:`AttentionProbe`.
+        env: a :class:`glad_rl.envs.G1LocomotionEnv` (any terrain).
+        titles: one title per robot of the env (e.g. its terrain type).
+        label: appended to every title (the method).
+    """
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from glad_rl.envs.rotations import yaw_from_quat
+    from glad_rl.eval.courses import foothold_base_xy
+
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    n = env.batch_size[0]
+    if len(titles) != n:
+        raise ValueError(f"need one title per robot ({n}), got {len(titles)}")
+    robots = list(range(n)) if robots is None else robots
+    module.eval()
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        for _ in range(steps):
+            _, td = env.step_and_maybe_reset(module(td))
+        module(td)
+    attention, height_map = probe(td)
+    cell_xy = probe.encoder.cnn.cell_points(height_map)[..., :2]
+    yaw = yaw_from_quat(env.backend.qpos[:, 3:7])
+    feet = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), yaw)
+    suffix = f"\n{label}" if label else ""
+    return [panel_from_attention(titles[i] + suffix, height_map[i], cell_xy[i],
+                                 {k: v[i] for k, v in attention.items()}, feet[i]) for i in robots]

@@ -1,0 +1,104 @@
+"""Attention pictures like the paper's Fig. 7: global (yellow) and local (red) weights on several terrains.
+
+    python recipes/plot_attention.py --checkpoint runs/glad/checkpoints/last.pt --out runs/attention
+    python recipes/plot_attention.py --encoder glad --out /tmp/attention   # fresh encoder (smoke test)
+
+For every terrain of ``--terrains`` the policy walks ``--steps`` policy steps from a reset; the last
+observation's map, global weights, local MHA weights (heads averaged) and feet are drawn, one panel per
+terrain (training-layout tiles: one panel per terrain type at ``--level``). Writes ``attention.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from tensordict import TensorDict
+
+from glad_rl.eval.plots import collect_panels, plot_attention
+from glad_rl.eval.recorder import AttentionProbe
+
+COURSE_TITLES = {"a": "course a: stones, double -> single row", "b": "course b: single row, offsets",
+                 "c": "course c: random pillars", "d": "course d: sinusoidal pillars"}
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="PPO checkpoint (.pt)")
+    src.add_argument("--encoder", help="a freshly initialised encoder of this name instead of a checkpoint")
+    p.add_argument("--k", type=int, default=None, help="K at inference for GLAD-family encoders")
+    p.add_argument("--terrains", default="flat,layout,a,b,c,d",
+                   help="comma-separated: flat, layout (every tile type of --stage), a, b, c, d")
+    p.add_argument("--stage", type=int, default=2, choices=(1, 2), help="training layout of this stage")
+    p.add_argument("--level", type=int, default=9, help="curriculum level of the layout tiles (0-9)")
+    p.add_argument("--steps", type=int, default=50, help="policy steps before the snapshot")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--columns", type=int, default=4)
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    args.terrains = [t.strip() for t in args.terrains.split(",") if t.strip()]
+    bad = [t for t in args.terrains if t not in ("flat", "layout", *COURSE_TITLES)]
+    if bad:
+        p.error(f"unknown terrain(s) {bad}; choose from flat, layout, a, b, c, d")
+    return args
+
+
+def load_module(args):
+    """(policy module, probe, label) from the checkpoint or a fresh encoder."""
+    if args.checkpoint:
+        from glad_rl.training.checkpoint import load_checkpoint
+        from glad_rl.training.policy import load_policy
+
+        module = load_policy(args.checkpoint, device=args.device)
+        label = load_checkpoint(args.checkpoint)["encoder"]
+    else:
+        from glad_rl.modules import make_actor_critic
+
+        module, _ = make_actor_critic(args.encoder, seed=args.seed, device=args.device)
+        label = f"{args.encoder} (untrained)"
+    probe = AttentionProbe(module)
+    if args.k is not None:
+        probe.encoder.k = args.k
+    return module.eval(), probe, label
+
+
+def main(argv=None) -> str:
+    args = parse_args(argv)
+    module, probe, label = load_module(args)
+    from glad_rl.envs import make_env
+    from glad_rl.envs.terrain.generators import STAGE_TYPES
+
+    panels = []
+    for terrain in args.terrains:
+        common = dict(backend=args.backend, stage=args.stage, device=args.device, seed=args.seed)
+        if terrain == "layout":
+            types = tuple(STAGE_TYPES[args.stage])
+            env = make_env(num_envs=len(types), terrain=None, layout_types=types, **common)
+            level = torch.full((len(types),), args.level, dtype=torch.long, device=env.device)
+            env.reset = _reset_at_level(env, level)
+            titles = [f"{t} (level {args.level})" for t in types]
+        else:
+            course = {"course_seed": args.seed, "course_instances": 1} if terrain != "flat" else {}
+            env = make_env(num_envs=1, terrain=terrain, **course, **common)
+            titles = ["flat ground" if terrain == "flat" else COURSE_TITLES[terrain]]
+        panels += collect_panels(module, probe, env, titles, args.steps, label=label)
+        env.close()
+    path = plot_attention(panels, f"{args.out}/attention.png", columns=args.columns)
+    print(f"wrote {path}")
+    return str(path)
+
+
+def _reset_at_level(env, level):
+    """env.reset that puts every robot on tiles of curriculum ``level`` (the env reads ``terrain_level``)."""
+    reset = env.reset
+
+    def at_level(td=None, **kw):
+        return reset(TensorDict({"terrain_level": level}, batch_size=env.batch_size, device=env.device), **kw)
+    return at_level
+
+
+if __name__ == "__main__":
+    main()
