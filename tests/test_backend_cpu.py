@@ -98,3 +98,17 @@ def test_bad_input(model):
         b.set_friction(torch.tensor([1.0, -1.0]))
     with pytest.raises(ValueError, match="env_mask"):
         b.set_state(torch.ones(3, dtype=torch.bool), torch.zeros(2, model.nq), torch.zeros(2, model.nv))
+
+
+def test_diverged_flags_mujoco_auto_reset(model):
+    n = 2
+    b = make_backend("cpu", model, n, 3)
+    b.set_state(torch.ones(n, dtype=torch.bool), _stand(n, model.nq), torch.zeros(n, model.nv))
+    qvel = torch.zeros(n, model.nv)
+    qvel[1, 0] = float("nan")
+    b.set_state(torch.tensor([False, True]), b.qpos, qvel)
+    b.step(torch.zeros(n, 29))
+    assert b.diverged.tolist() == [False, True]
+    assert torch.isfinite(b.qpos).all()  # MuJoCo reset the bad world itself
+    b.step(torch.zeros(n, 29))
+    assert not b.diverged.any()

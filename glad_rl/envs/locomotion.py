@@ -227,6 +227,9 @@ class G1LocomotionEnv(EnvBase):
         qpos, qvel = self.backend.qpos, self.backend.qvel
         bad = ~(torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1))
         bad = bad | (qvel.abs().amax(-1) > tc.max_joint_vel)
+        diverged = getattr(self.backend, "diverged", None)  # protocol addition; older backends lack it
+        if diverged is not None:
+            bad = bad | diverged
         self._respawn(bad)
         self.nan_reset_count = self.nan_reset_count + bad.sum()
         s = self._read_state()

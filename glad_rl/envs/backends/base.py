@@ -46,6 +46,16 @@ class PhysicsBackend(Protocol):
         """All sensor readings after the last step, (num_envs, nsensordata)."""
         ...
 
+    @property
+    def diverged(self) -> torch.Tensor:
+        """(num_envs,) bool: the world went unstable during the last :meth:`step` (engine-detected).
+
+        The env also treats non-finite or exploding ``qpos``/``qvel`` as diverged; this flag covers
+        engines that hide it (MuJoCo C resets an unstable ``MjData`` to ``qpos0`` itself). A backend
+        whose state simply turns NaN may return all False.
+        """
+        ...
+
     def step(self, ctrl: torch.Tensor) -> None:
         """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): actuator targets."""
         ...

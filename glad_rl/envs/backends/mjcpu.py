@@ -62,6 +62,7 @@ class MujocoCpuBackend:
         self._state_out = np.empty((self.num_envs, self.substeps, self._nstate))
         self._sensor_out = np.empty((self.num_envs, self.substeps, model.nsensordata))
         self._sensordata = np.empty((self.num_envs, model.nsensordata))
+        self._diverged = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._ctrl = np.zeros((self.num_envs, self.substeps, model.nu))
 
         self._terrain_pairs = np.array([i for i in range(model.npair)
@@ -91,6 +92,16 @@ class MujocoCpuBackend:
     def sensordata(self) -> torch.Tensor:
         return self._sensors
 
+    @property
+    def diverged(self) -> torch.Tensor:
+        """(num_envs,) bool: MuJoCo flagged the world unstable during the last :meth:`step`.
+
+        MuJoCo C does not propagate NaNs: on a bad qpos/qvel/qacc it resets that ``MjData`` to
+        ``qpos0`` (time 0) with a warning, and rollout stops stepping it. A world whose time did not
+        advance by ``substeps * timestep`` was reset that way.
+        """
+        return self._diverged
+
     def _refresh_tensors(self) -> None:
         def to_torch(a: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(a.astype(np.float32)).to(self.device)
@@ -108,7 +119,10 @@ class MujocoCpuBackend:
         self._ctrl[:] = ctrl.detach().to("cpu", torch.float64).numpy()[:, None, :]
         self._pool.rollout(self._models, self._datas, self._state, self._ctrl, skip_checks=True,
                            nstep=self.substeps, state=self._state_out, sensordata=self._sensor_out)
+        expected_time = self._state[:, 0] + self.substeps * self.model.opt.timestep
         self._state[:] = self._state_out[:, -1]
+        diverged = np.abs(self._state[:, 0] - expected_time) > 0.5 * self.model.opt.timestep
+        self._diverged = torch.from_numpy(diverged).to(self.device)
         self._sensordata[:] = self._sensor_out[:, -1]
         self._refresh_tensors()
 

@@ -1,0 +1,221 @@
+"""G1LocomotionEnv on CPU MuJoCo: specs, determinism, partial reset, the map, stand/fall/contacts, errors."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from torchrl.envs.utils import check_env_specs
+
+from glad_rl.envs import make_env
+from glad_rl.envs.robots import g1
+from glad_rl.envs.terrain import HeightGrid
+
+SMALL_LAYOUT = dict(layout_types=("stairs_up", "slopes"), layout_tile_size=4.0, layout_resolution=0.05)
+
+
+def _rollout(env, steps, seed):
+    """Random actions from an explicit generator; returns stacked (steps, ...) outputs."""
+    gen = torch.Generator().manual_seed(seed)
+    td = env.reset()
+    outs = []
+    for _ in range(steps):
+        td["action"] = 0.3 * torch.randn(env.num_envs, 29, generator=gen)
+        td = env.step(td)
+        outs.append(td["next"].select("proprio", "height_map", "reward", "base_pos_w", "done").clone())
+        td = td["next"]
+    return torch.stack(outs)
+
+
+@pytest.mark.parametrize("stage", [1, 2])
+def test_check_env_specs_both_stages(stage):
+    env = make_env(num_envs=2, stage=stage, terrain="flat", seed=0)
+    check_env_specs(env, seed=0)
+    td = env.reset()
+    assert td["proprio"].shape == (2, 96) and td["critic_proprio"].shape == (2, 99)
+    assert td["height_map"].shape == (2, 33, 21, 3) and td["critic_height_map"].shape == (2, 33, 21, 3)
+
+
+def test_check_env_specs_on_training_layout():
+    env = make_env(num_envs=2, stage=1, seed=0, **SMALL_LAYOUT)
+    check_env_specs(env, seed=0)
+
+
+def test_same_seed_bit_identical_different_seed_differs():
+    kw = dict(num_envs=3, stage=2, terrain="flat", push_interval_s=0.1)
+    a = _rollout(make_env(seed=1, **kw), 15, seed=0)
+    b = _rollout(make_env(seed=1, **kw), 15, seed=0)
+    c = _rollout(make_env(seed=2, **kw), 15, seed=0)
+    assert (a == b).all()
+    assert not torch.equal(a["proprio"], c["proprio"])
+
+
+def test_partial_reset_resets_only_masked_envs():
+    env = make_env(num_envs=3, terrain="flat", seed=0)
+    td = env.reset()
+    td["action"] = torch.full((3, 29), 0.5)
+    for _ in range(10):
+        td = env.step(td)["next"]
+        td["action"] = torch.full((3, 29), 0.5)
+    before = td["base_pos_w"].clone()
+    qpos_before = env.backend.qpos.clone()
+    mask = torch.tensor([[True], [False], [True]])
+    td_in = td.exclude("action")
+    td_in["_reset"] = mask
+    out = env.reset(td_in)
+    assert torch.equal(env.backend.qpos[1], qpos_before[1])  # physics of env 1 untouched
+    assert torch.equal(out["base_pos_w"][1], before[1])
+    assert torch.allclose(out["base_pos_w"][[0, 2], 2], torch.tensor(g1.STAND_BASE_HEIGHT + 0.005), atol=1e-4)
+    assert torch.all(out["proprio"][[0, 2], -29:] == 0)  # previous action cleared
+    assert torch.all(out["proprio"][1, -29:] == 0.5)
+
+
+def test_flat_map_is_minus_base_height_and_grid_layout():
+    env = make_env(num_envs=2, terrain="flat", seed=0)
+    td = env.reset()
+    for key in ("height_map", "critic_height_map"):
+        m = td[key]
+        z = td["base_pos_w"][:, 2]
+        assert torch.allclose(m[..., 2], -z[:, None, None].expand(-1, 33, 21), atol=1e-3)
+        xs = torch.arange(33) * 0.05 - 0.8 + 0.2
+        ys = torch.arange(21) * 0.05 - 0.5
+        assert torch.allclose(m[0, :, 0, 0], xs, atol=1e-6) and torch.allclose(m[0, 0, :, 1], ys, atol=1e-6)
+
+
+def test_step_shows_in_map_where_heightgrid_has_it():
+    res, step_x = 0.05, 0.5  # a 0.1 m step up at world x >= 0.5 (relative to the grid centre)
+    heights = np.zeros((241, 241))
+    heights[int(round((6.0 + step_x) / res)):, :] = 0.1
+    grid = HeightGrid(heights, res, origin=(-6.0, -6.0))
+    env = make_env(num_envs=1, terrain=grid, seed=0)
+    td = env.reset()
+    base = td["base_pos_w"][0]
+    m = td["height_map"][0]
+    # World xy of every cell from the base pose (yaw of the spawned robot) and the expected surface.
+    q = env.backend.qpos[0, 3:7]
+    yaw = math.atan2(2 * (q[0] * q[3] + q[1] * q[2]), 1 - 2 * (q[2] ** 2 + q[3] ** 2))
+    c, s = math.cos(yaw), math.sin(yaw)
+    wx = base[0] + c * m[..., 0] - s * m[..., 1]
+    wy = base[1] + s * m[..., 0] + c * m[..., 1]
+    expected = grid.sample(torch.stack((wx, wy), -1)) - base[2]
+    assert torch.allclose(m[..., 2], expected, atol=1e-4)
+    on_step = wx > step_x + res
+    off_step = wx < step_x - res
+    assert on_step.any() and off_step.any()
+    assert torch.allclose(m[..., 2][on_step], 0.1 - base[2], atol=1e-4)
+    assert torch.allclose(m[..., 2][off_step], -base[2], atol=1e-4)
+
+
+def test_stands_for_5s_with_passive_gains():
+    # At the training gains (10 Hz) the PD cannot hold the stand (an inverted pendulum, see g1.build_model);
+    # at 30 Hz gains the nominal pose holds passively: the model itself is sound.
+    env = make_env(num_envs=2, terrain="flat", seed=0, pd_natural_freq_hz=30.0, init_joint_noise=0.0)
+    td = env.reset()
+    for _ in range(250):  # 5 s at 50 Hz
+        td["action"] = torch.zeros(2, 29)
+        td = env.step(td)["next"]
+        assert not td["done"].any()
+    assert torch.all(td["base_pos_w"][:, 2] > 0.7)
+    assert td["foot_contact"].all()
+
+
+def test_pushed_over_robot_terminates():
+    env = make_env(num_envs=2, terrain="flat", seed=0, pd_natural_freq_hz=30.0)
+    td = env.reset()
+    qvel = env.backend.qvel.clone()
+    qvel[0, 1] = 4.0  # 4 m/s sideways shove of env 0
+    env.backend.set_state(torch.tensor([True, False]), env.backend.qpos, qvel)
+    fell = torch.zeros(2, dtype=torch.bool)
+    for _ in range(100):
+        td["action"] = torch.zeros(2, 29)
+        td = env.step(td)["next"]
+        fell |= td["fell"][:, 0]
+        if td["terminated"][0]:
+            break
+    assert td["terminated"][0] and fell[0] and not fell[1]
+
+
+def test_contacts_and_touchdowns_while_stepping_in_place():
+    env = make_env(num_envs=1, terrain="flat", seed=0, pd_natural_freq_hz=30.0, init_joint_noise=0.0)
+    td = env.reset()
+    idx = {n: g1.JOINT_NAMES.index(n) for n in g1.JOINT_NAMES}
+    contacts, touchdowns, prev = [], [], td["foot_contact"][0].clone()
+    for k in range(60):
+        phase = math.sin(2 * math.pi * 1.25 * k * 0.02)
+        a = torch.zeros(1, 29)
+        for side, lift in (("left", max(0.0, phase)), ("right", max(0.0, -phase))):
+            a[0, idx[f"{side}_hip_pitch_joint"]] = -0.6 * lift
+            a[0, idx[f"{side}_knee_joint"]] = 1.2 * lift
+            a[0, idx[f"{side}_ankle_pitch_joint"]] = -0.6 * lift
+        td["action"] = a
+        td = env.step(td)["next"]
+        contact, touchdown = td["foot_contact"][0], td["touchdown"][0]
+        assert torch.equal(touchdown, contact & ~prev)  # touchdown = swing -> contact this step
+        prev = contact.clone()
+        contacts.append(contact)
+        touchdowns.append(touchdown)
+        if td["done"].any():
+            break
+    contacts, touchdowns = torch.stack(contacts), torch.stack(touchdowns)
+    assert touchdowns.any(0).all()  # both feet touched down at least once
+    assert (~contacts).any(0).all()  # and both were in swing at some point
+    assert torch.isfinite(td["foot_pos_w"]).all() and td["foot_pos_w"].shape == (1, 2, 3)
+
+
+def test_nan_state_resets_that_env_only():
+    env = make_env(num_envs=3, terrain="flat", seed=0)
+    td = env.reset()
+    qvel = env.backend.qvel.clone()
+    qvel[1, 0] = float("nan")
+    env.backend.set_state(torch.tensor([False, True, False]), env.backend.qpos, qvel)
+    td["action"] = torch.zeros(3, 29)
+    out = env.step(td)["next"]
+    assert out["nan_reset"][:, 0].tolist() == [False, True, False]
+    assert out["terminated"][1] and not out["terminated"][[0, 2]].any()
+    assert torch.isfinite(out["proprio"]).all() and torch.isfinite(out["reward"]).all()
+    assert int(env.nan_reset_count) == 1
+    assert torch.isfinite(env.backend.qpos).all()
+
+
+def test_reward_terms_sum_to_reward():
+    env = make_env(num_envs=2, terrain="flat", seed=0)
+    td = env.reset()
+    td["action"] = torch.zeros(2, 29)
+    out = env.step(td)["next"]
+    terms = out["reward_terms"]
+    assert set(terms.keys()) == set(env.cfg.rewards.weights())
+    total = torch.stack([terms[k] for k in terms.keys()], 0).sum(0)
+    assert torch.allclose(total, out["reward"], atol=1e-6)
+
+
+def test_eval_course_spawns_over_instances_with_fixed_command():
+    env = make_env(num_envs=3, terrain="c", seed=0, course_instances=2)
+    td = env.reset()
+    spawn = torch.as_tensor(env.scene.course.spawn_xy, dtype=torch.float32)
+    assert torch.allclose(td["base_pos_w"][:, :2], spawn[[0, 1, 0]], atol=1e-5)
+    assert torch.allclose(env.backend.qpos[:, 3:7], torch.tensor([1.0, 0, 0, 0]).expand(3, 4))
+    assert torch.allclose(td["command"], torch.tensor([0.8, 0.0, 0.0]).expand(3, 3))
+    td["action"] = torch.zeros(3, 29)
+    out = env.step(td)["next"]
+    assert torch.allclose(out["command"], torch.tensor([0.8, 0.0, 0.0]).expand(3, 3))
+
+
+def test_bad_input_raises():
+    with pytest.raises(ValueError, match="unknown backend"):
+        make_env(backend="physx")
+    with pytest.raises(ValueError, match="num_envs"):
+        make_env(num_envs=0, terrain="flat")
+    with pytest.raises(ValueError, match="stage"):
+        make_env(stage=3, terrain="flat")
+    with pytest.raises(ValueError, match="terrain"):
+        make_env(terrain="moon")
+    with pytest.raises(ValueError, match="config field"):
+        make_env(terrain="flat", no_such_option=1)
+    env = make_env(num_envs=2, terrain="flat")
+    td = env.reset()
+    td["action"] = torch.zeros(2, 28)
+    with pytest.raises(ValueError, match="action must have shape"):
+        env.step(td)
+    td["action"] = torch.full((2, 29), float("nan"))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(td)
