@@ -20,10 +20,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from glad_rl.eval.policy import load_eval_policies
-
 from glad_rl.eval.courses import COURSE_VX, COURSES, EvalConfig, default_time_limit, evaluate
+from glad_rl.eval.policy import load_eval_policies
 from glad_rl.eval.tables import write_tables
+from glad_rl.training.checkpoint import load_checkpoint
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -59,6 +59,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def training_budget(path: str) -> dict:
+    """What stands behind a checkpoint: encoder, stage, PPO iterations, robots and steps per iteration."""
+    state = load_checkpoint(path)
+    cfg = state["config"]
+    return {"path": path, "encoder": state["encoder"], "stage": state["stage"],
+            "iteration": state["iteration"], "num_envs": cfg.get("num_envs"),
+            "steps_per_env": cfg.get("ppo", {}).get("steps_per_env"),
+            "backend": cfg.get("backend"), "seed": cfg.get("seed")}
+
+
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     cfg = EvalConfig(courses=args.courses, seeds=tuple(range(args.seed_base, args.seed_base + args.seeds)),
@@ -77,7 +87,8 @@ def main(argv: list[str] | None = None) -> dict:
 
     runs = evaluate(policies, course_env, cfg)
     meta = {"argv": sys.argv if argv is None else ["recipes/eval_glad.py", *argv],
-            "checkpoints": args.checkpoint, "backend": args.backend, "device": args.device,
+            "checkpoints": [training_budget(path) for path in args.checkpoint],
+            "backend": args.backend, "device": args.device,
             "robots": args.robots, "instances": args.instances, "seeds": list(cfg.seeds),
             "env_stage": args.env_stage, "hole_fraction": args.holes,
             "command_vx": {c: COURSE_VX[c] for c in cfg.courses},
@@ -86,7 +97,7 @@ def main(argv: list[str] | None = None) -> dict:
                             "termination before, within the time limit"}
     paths = write_tables(runs, args.out, meta)
     print(paths["success.md"].read_text())
-    if (args.out and not args.no_attention):
+    if not args.no_attention:
         print(paths["attention.md"].read_text())
     return {name: str(p) for name, p in paths.items()}
 

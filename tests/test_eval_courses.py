@@ -1,6 +1,7 @@
 """End to end: a tiny checkpoint made here, the eval recipe on course a, success from the finish line."""
 
 import json
+import math
 
 import pytest
 import torch
@@ -48,13 +49,15 @@ def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path):
     out = tmp_path / "eval"
     paths = recipe.main(["--checkpoint", checkpoint, "--robots", "2", "--instances", "2", "--seeds", "1",
                          "--courses", "a", "--time-limit", "0.6", "--k", "16,187", "--env-stage", "1",
-                         "--out", str(out)])
+                         "--holes", "0.2",                         "--out", str(out)])
     for name in ("success.md", "attention.md", "success.csv", "attention.csv", "results.json"):
         assert (out / name).is_file(), name
     md = (out / "success.md").read_text()
     assert "| glad (K=16) |" in md and "| glad (K=187) |" in md
     data = json.loads((out / "results.json").read_text())
-    assert data["meta"]["time_limit_s"] == {"a": 0.6}
+    assert data["meta"]["time_limit_s"] == {"a": 0.6} and data["meta"]["hole_fraction"] == 0.2
+    assert data["meta"]["checkpoints"][0]["encoder"] == "glad"
+    assert data["meta"]["checkpoints"][0]["iteration"] == 0
     assert [r["robots"] for r in data["runs"]] == [2, 2]
     # an untrained policy cannot walk 11 m in 0.6 s: no success, every robot's failure attributed
     for r in data["runs"]:
@@ -94,3 +97,19 @@ def test_limp_robot_never_succeeds(course_env):
         env.scene.course.finish_x[:] = finish
     assert run.success.tolist() == [False, False]
     assert run.failure_counts["fell"] + run.failure_counts["undesired_contact"] == 2
+
+
+def test_same_seed_same_run_and_touchdown_metrics(checkpoint, course_env):
+    from glad_rl.eval.policy import load_eval_policies
+
+    policy, = load_eval_policies([checkpoint])
+    first = run_course(policy, course_env, "a", seed=5, time_limit_s=1.5)
+    again = run_course(policy, course_env, "a", seed=5, time_limit_s=1.5)
+    assert first.success.tolist() == again.success.tolist() and first.failure_counts == again.failure_counts
+    assert set(first.metrics) == {"D_attn", "D_peak", "A_peak", "H", "N_eq"}
+    assert len(first.metrics["H"]) > 0  # touchdowns happen as the untrained robot stumbles
+    for name, values in first.metrics.items():
+        assert (values == again.metrics[name]).all(), name
+    # K=32 local weights: entropy at most log 32, distances within the map's reach (< 2 m)
+    assert (first.metrics["H"] <= math.log(32) + 1e-5).all()
+    assert (first.metrics["D_peak"] < 2.0).all()

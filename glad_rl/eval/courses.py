@@ -152,6 +152,9 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
                progress: Callable[[int], None] | None = None) -> CourseRun:
     """Run every robot of ``env`` (a test-course env) once; see the module docstring for success.
 
+    The env is reseeded with ``seed`` first, so every policy run with the same seed meets the same
+    initial states and simulator randomisation.
+
     Args:
         policy: the policy; ``policy.probe`` None skips the attention metrics.
         env: an env on ``course`` (its per-robot ``finish_x`` and control period ``dt`` s are read).
@@ -172,6 +175,7 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
     probe = policy.probe if with_attention else None
     policy.module.eval()
 
+    env.set_seed(seed)  # same initial states and randomisation for every policy run with this seed
     td = env.reset()
     for done_steps in range(1, steps + 1):
         if hole_fraction > 0:
@@ -245,7 +249,6 @@ def evaluate(policies: Iterable[EvalPolicy], make_env: Callable[[str, int], EnvB
                         math.ceil(limits[c] / env.dt - 1e-9) for c in cfg.courses)
                     bar.refresh()
                 for policy in policies:
-                    env.set_seed(seed)  # same initial states and randomisation for every policy
                     bar.set_description(f"{policy.label} course {course} seed {seed}")
                     run = run_course(policy, env, course, seed, limits[course], cfg.hole_fraction,
                                      cfg.map_key, cfg.attention_metrics, progress=bar.update)
