@@ -124,6 +124,11 @@ def test_given_gumbel_noise_reproduces_the_selection_and_output():
     assert torch.equal(a, b) and torch.equal(att_a["local_indices"], att_b["local_indices"])
     emb, used = enc.encode(hmap, proprio, noise)
     assert torch.equal(used, noise) and torch.equal(emb, a)
+    with pytest.raises(ValueError, match=r"gumbel_noise.*\(4, 186\)"):
+        enc(hmap, proprio, gumbel_noise=noise[:, 1:])
+    emb_eval, used_eval = enc.eval().encode(hmap, proprio, noise)
+    assert torch.equal(used_eval, torch.zeros(4, 187))  # eval: hard top-K, the stored noise is ignored
+    assert torch.equal(emb_eval, enc(hmap, proprio))
 
 
 def test_gumbel_generator_is_seeded():
@@ -174,7 +179,12 @@ def test_ablations_drop_their_branch():
     no_global = GLADEncoder(P, global_branch=False)
     no_local = GLADEncoder(P, local_branch=False)
     assert no_global.global_logit is None and no_global.uses_gumbel
-    assert not hasattr(no_local, "attention") and no_local.proprio_proj is None and not no_local.uses_gumbel
+    assert (
+        no_local.saliency is None
+        and not hasattr(no_local, "attention")
+        and no_local.proprio_proj is None
+        and not no_local.uses_gumbel
+    )
     hmap, proprio = _inputs()
     out, att = no_local.eval()(hmap, proprio, return_attention=True)
     torch.testing.assert_close(out, torch.einsum("bn,bnd->bd", att["global_weights"], no_local.cnn(hmap)))

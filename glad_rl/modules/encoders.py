@@ -13,6 +13,7 @@ import copy
 import functools
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
@@ -137,8 +138,8 @@ class GLADEncoder(TerrainEncoder):
         self.uses_gumbel = local_branch
         self.tau = tau
         self.global_logit = nn.Linear(embed_dim, 1) if global_branch else None
+        self.saliency = nn.Linear(embed_dim, 1) if local_branch else None
         if local_branch:
-            self.saliency = nn.Linear(embed_dim, 1)
             self.query = nn.Linear(2 * embed_dim if global_branch else embed_dim, embed_dim)
             self.attention = OneQueryAttention(embed_dim, num_heads)
             self.k = k
@@ -184,9 +185,14 @@ class GLADEncoder(TerrainEncoder):
         lead = height_map.shape[:-3]
         feats, proprio = self._features(height_map, proprio)
         attention = {} if return_attention else None
+        # Both linear scores (u_i global logit, s_i saliency) in one pass over the memory-bound features.
+        layers = [m for m in (self.global_logit, self.saliency) if m is not None]
+        logits = F.linear(
+            feats, torch.cat([m.weight for m in layers]), torch.cat([m.bias for m in layers])
+        )  # (B, N, len(layers))
         parts = []
         if self.global_branch:
-            beta = torch.softmax(self.global_logit(feats).squeeze(-1).float(), dim=-1).to(feats.dtype)
+            beta = torch.softmax(logits[..., 0].float(), dim=-1).to(feats.dtype)
             context = torch.einsum("bn,bnd->bd", beta, feats)
             parts.append(context)
             if return_attention:
@@ -194,9 +200,15 @@ class GLADEncoder(TerrainEncoder):
         noise = None
         if self.local_branch:
             if self.training and self.uses_gumbel:
-                noise = self.draw_gumbel(lead, feats.device) if gumbel_noise is None else gumbel_noise
-                noise = noise.reshape(-1, self.num_features)
-            scores = self.saliency(feats).squeeze(-1)
+                if gumbel_noise is None:
+                    gumbel_noise = self.draw_gumbel(lead, feats.device)
+                elif tuple(gumbel_noise.shape) != (*lead, self.num_features):
+                    raise ValueError(
+                        f"gumbel_noise must have shape {(*lead, self.num_features)}, "
+                        f"got {tuple(gumbel_noise.shape)}"
+                    )
+                noise = gumbel_noise.reshape(-1, self.num_features)
+            scores = logits[..., -1]
             indices, st_weights = straight_through_topk(scores, self.k, noise, self.tau)
             kept = feats.gather(1, indices.unsqueeze(-1).expand(-1, -1, feats.shape[-1]))
             kept = kept * st_weights.unsqueeze(-1)

@@ -67,7 +67,7 @@ class FeatureCNN(nn.Module):
         self.bn1 = nn.BatchNorm2d(hidden_channels, momentum=bn_momentum)
         self.conv2 = nn.Conv2d(hidden_channels, embed_dim, kernel_size=3, stride=1, padding=1)
         self.bn2 = nn.BatchNorm2d(embed_dim, momentum=bn_momentum)
-        self.act = nn.ReLU()
+        self.act = nn.ReLU(inplace=True)  # BN reads ReLU's output; nothing needs the conv output
         length, width = self.map_shape
         xs = (torch.arange(length) - (length - 1) / 2) * resolution + map_center_xy[0]
         ys = (torch.arange(width) - (width - 1) / 2) * resolution + map_center_xy[1]
