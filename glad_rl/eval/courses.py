@@ -124,8 +124,11 @@ def touchdown_metrics(attention: dict[str, torch.Tensor], cell_xy: torch.Tensor,
         xy = cell_xy.gather(1, idx.unsqueeze(-1).expand(-1, -1, 2))
     else:
         xy = cell_xy
+    # Renormalise: heads-averaged probabilities from a reduced-precision (bf16) forward can miss a row sum
+    # of 1 by more than attention_metrics' tolerance; in float32 this changes nothing measurable.
+    weights = weights.float() / weights.float().sum(-1, keepdim=True)
     rows = [(touchdown[:, f] & active).nonzero().flatten() for f in range(touchdown.shape[1])]
-    parts = [attention_metrics(weights[r].float(), xy[r].float(), foothold_b[r, f].float())
+    parts = [attention_metrics(weights[r], xy[r].float(), foothold_b[r, f].float())
              for f, r in enumerate(rows)]
     return {m: torch.cat([p[m] for p in parts]) for m in METRIC_NAMES}
 
