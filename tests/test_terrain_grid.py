@@ -92,3 +92,14 @@ def test_sample_bad_xy_raises():
         grid.sample(torch.zeros(4, 3))
     with pytest.raises(ValueError, match="floating"):
         grid.sample(torch.zeros(4, 2, dtype=torch.long))
+
+
+def test_preview_writes_pngs(tmp_path):
+    from glad_rl.envs.terrain import TerrainLayout
+    from glad_rl.envs.terrain.preview import plot_course, plot_layout
+
+    layout = TerrainLayout(1, 0, num_levels=2, types=["stairs_up", "gaps"], tile_size=4.0, resolution=0.1,
+                           platform=1.5, border=0.0)
+    plot_layout(layout, tmp_path / "layout.png")
+    plot_course("d", 0, tmp_path / "course.png")
+    assert (tmp_path / "layout.png").stat().st_size > 1000 and (tmp_path / "course.png").stat().st_size > 1000

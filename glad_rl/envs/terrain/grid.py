@@ -109,8 +109,8 @@ class HeightGrid:
         """Terrain height (m) at world points ``xy`` (..., 2), as MuJoCo's triangulated hfield surface.
 
         Returns (...) on ``xy``'s device and dtype (float32/float64). Points outside the grid take the
-        height of the nearest grid edge (clamped). Vectorised: one gather of the 4 cell corners and a
-        per-point choice of the cell's triangle, no Python loops.
+        height of the nearest grid edge (clamped). Vectorised, no Python loops: gathers of the cell's
+        three triangle corners (the triangle chosen per point) and barycentric interpolation.
         """
         if xy.shape[-1] != 2:
             raise ValueError(f"xy must have a last dimension of 2 (world x, y), got shape {tuple(xy.shape)}")
@@ -125,13 +125,12 @@ class HeightGrid:
         fx, fy = u - i, v - j
         flat = heights.view(-1)
         idx = i.long() * ny + j.long()
-        h00, h01 = flat[idx], flat[idx + 1]
-        h10, h11 = flat[idx + ny], flat[idx + ny + 1]
-        # Lower-right triangle {00, 11, 10} where fx >= fy, upper-left {00, 11, 01} otherwise.
+        # Lower-right triangle {00, 10, 11} where fx >= fy, upper-left {00, 01, 11} otherwise; in both,
+        # h = h00 + a (h_mid - h00) + b (h11 - h_mid), a = max(fx, fy), b = min(fx, fy): exact on flat cells.
         lower = fx >= fy
-        return torch.where(lower,
-                           h00 + fx * (h10 - h00) + fy * (h11 - h10),
-                           h00 + fy * (h01 - h00) + fx * (h11 - h01))
+        h00, h_mid, h11 = flat[idx], flat[torch.where(lower, idx + ny, idx + 1)], flat[idx + ny + 1]
+        a, b = torch.maximum(fx, fy), torch.minimum(fx, fy)
+        return h00 + a * (h_mid - h00) + b * (h11 - h_mid)
 
     def __repr__(self) -> str:
         nx, ny = self.shape
