@@ -4,12 +4,15 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
+from torchrl.data import Composite, Unbounded
+from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.modules import (
     ENCODERS,
     GLADEncoder,
     make_actor_critic,
+    replay_gumbel_noise,
     terrain_encoder_module,
     update_batchnorm_stats,
 )
@@ -63,15 +66,19 @@ def test_construction_is_seeded_and_leaves_global_rng_alone():
     assert not all(torch.equal(p1, p3) for p1, p3 in zip(a1.parameters(), a3.parameters(), strict=True))
 
 
-def test_stored_gumbel_noise_is_reused_by_the_loss_rerun():
+def test_stored_gumbel_noise_is_replayed_only_inside_the_replay_context():
     actor, _ = make_actor_critic("glad")
     td = _obs((16,))
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         actor(td)
-        replay = actor.get_dist(td.clone()).log_prob(td["action"])
-        fresh = actor.get_dist(td.exclude("gumbel_noise")).log_prob(td["action"])
+        with replay_gumbel_noise(actor):
+            replay = actor.get_dist(td.clone()).log_prob(td["action"])
+        fresh = actor.get_dist(td.clone()).log_prob(td["action"])
+        with replay_gumbel_noise(actor), pytest.raises(ValueError, match="no stored Gumbel noise"):
+            actor(td.exclude("gumbel_noise"))
     torch.testing.assert_close(replay, td["action_log_prob"], atol=1e-5, rtol=0)
     assert not torch.allclose(fresh, td["action_log_prob"], atol=1e-5, rtol=0)  # the noise matters
+    assert not actor.module[0][0].module.replay_noise  # the context restored the flag
 
 
 def test_critic_is_deterministic_in_train_mode():
@@ -109,8 +116,12 @@ def test_custom_keys_inside_a_tensordict_sequential():
     )
     seq(td)
     assert td["out"].shape == (5, 2) and td["aux", "noise"].shape == (5, 187)
-    first = td["out"].clone()
-    seq(td)  # the stored noise is re-used: identical output
+    first, noise = td["out"].clone(), td["aux", "noise"].clone()
+    seq(td)  # outside the replay context: fresh noise
+    assert not torch.equal(noise, td["aux", "noise"])
+    td["aux", "noise"] = noise
+    with replay_gumbel_noise(seq):
+        seq(td)
     assert torch.equal(first, td["out"])
 
 
@@ -187,3 +198,46 @@ def test_whole_rollout_batch_passes(name):
     assert td["action_log_prob"].shape == (n,) and torch.isfinite(td["action_log_prob"]).all()
     assert td["state_value"].shape == (n, 1)
     torch.testing.assert_close(td["state_value"][:1000], chunk, atol=1e-5, rtol=1e-5)
+
+
+class _ConstantMapEnv(EnvBase):
+    """Tiny env whose observation never changes: any difference between steps is the policy's noise."""
+
+    def __init__(self, num_envs):
+        super().__init__(batch_size=[num_envs])
+        shape = (num_envs,)
+        self.observation_spec = Composite(
+            height_map=Unbounded((*shape, 33, 21, 3)),
+            proprio=Unbounded((*shape, 96)),
+            critic_height_map=Unbounded((*shape, 33, 21, 3)),
+            critic_proprio=Unbounded((*shape, 99)),
+            shape=shape,
+        )
+        self.action_spec = Unbounded((*shape, 29))
+        self.reward_spec = Unbounded((*shape, 1))
+        self._obs = _obs(shape, seed=3)
+
+    def _reset(self, tensordict=None):
+        return self._obs.clone().update(self.full_done_spec.zero())
+
+    def _step(self, tensordict):
+        out = self._obs.clone().update(self.full_done_spec.zero())
+        return out.set("reward", torch.zeros(*self.batch_size, 1))
+
+    def _set_seed(self, seed):
+        return seed
+
+
+def test_env_rollout_draws_fresh_noise_each_step_and_stores_it():
+    env = _ConstantMapEnv(3)
+    actor, _ = make_actor_critic("glad")
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        rollout = env.rollout(4, actor)
+    noise = rollout["gumbel_noise"]
+    assert noise.shape == (3, 4, 187)
+    assert ("next", "gumbel_noise") not in rollout.keys(True)
+    for t in range(1, 4):
+        assert not torch.equal(noise[:, t], noise[:, t - 1])
+    with torch.no_grad(), replay_gumbel_noise(actor):
+        replay = actor.get_dist(rollout.clone()).log_prob(rollout["action"])
+    torch.testing.assert_close(replay, rollout["action_log_prob"], atol=1e-5, rtol=0)

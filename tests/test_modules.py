@@ -12,6 +12,7 @@ from glad_rl.modules import (
     GLADEncoder,
     OneQueryAttention,
     make_encoder,
+    replay_gumbel_noise,
 )
 
 P = 96
@@ -122,11 +123,15 @@ def test_given_gumbel_noise_reproduces_the_selection_and_output():
     a, att_a = enc(hmap, proprio, return_attention=True, gumbel_noise=noise)
     b, att_b = enc(hmap, proprio, return_attention=True, gumbel_noise=noise)
     assert torch.equal(a, b) and torch.equal(att_a["local_indices"], att_b["local_indices"])
-    emb, used = enc.encode(hmap, proprio, noise)
+    _, fresh = enc.encode(hmap, proprio, noise)
+    assert not torch.equal(fresh, noise)  # the TensorDict entry point replays only on request
+    with replay_gumbel_noise(enc):
+        emb, used = enc.encode(hmap, proprio, noise)
     assert torch.equal(used, noise) and torch.equal(emb, a)
     with pytest.raises(ValueError, match=r"gumbel_noise.*\(4, 186\)"):
         enc(hmap, proprio, gumbel_noise=noise[:, 1:])
-    emb_eval, used_eval = enc.eval().encode(hmap, proprio, noise)
+    with replay_gumbel_noise(enc):
+        emb_eval, used_eval = enc.eval().encode(hmap, proprio, noise)
     assert torch.equal(used_eval, torch.zeros(4, 187))  # eval: hard top-K, the stored noise is ignored
     assert torch.equal(emb_eval, enc(hmap, proprio))
 

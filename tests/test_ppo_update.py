@@ -7,7 +7,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from glad_rl.modules import ENCODERS, make_actor_critic, update_batchnorm_stats
+from glad_rl.modules import ENCODERS, make_actor_critic, replay_gumbel_noise, update_batchnorm_stats
 
 ENVS, STEPS, MINIBATCH = 4, 8, 16
 
@@ -56,7 +56,7 @@ def _first_minibatch(td):
 
 
 def _ratio(actor, minibatch):
-    with torch.no_grad():
+    with torch.no_grad(), replay_gumbel_noise(actor):
         log_prob = actor.get_dist(minibatch.clone()).log_prob(minibatch["action"])
     return (log_prob - minibatch["action_log_prob"]).exp()
 
@@ -68,7 +68,8 @@ def test_ratio_is_one_on_first_minibatch(name):
     minibatch = _first_minibatch(td)
     ratio = _ratio(actor, minibatch)
     assert (ratio - 1).abs().max() < 1e-5
-    out = ClipPPOLoss(actor, critic)(minibatch)
+    with replay_gumbel_noise(actor):
+        out = ClipPPOLoss(actor, critic)(minibatch)
     assert abs(out["max_ratio"].item() - 1) < 1e-5 and abs(out["mean_ratio"].item() - 1) < 1e-5
     assert out["clip_fraction"].item() == 0.0
 
@@ -78,7 +79,9 @@ def test_ratio_check_detects_batch_statistics_and_fresh_noise():
     actor, critic = _setup("glad")
     td = _rollout(actor, critic)
     minibatch = _first_minibatch(td)
-    assert (_ratio(actor, minibatch.exclude("gumbel_noise")) - 1).abs().max() > 1e-3
+    with torch.no_grad():  # outside the replay context the loss would see fresh noise
+        fresh = actor.get_dist(minibatch.clone()).log_prob(minibatch["action"])
+    assert ((fresh - minibatch["action_log_prob"]).exp() - 1).abs().max() > 1e-3
     cnn = critic.module.encoder.cnn
     cnn.bn1.train(True)  # classic BN: the minibatch's own statistics
     try:
@@ -96,7 +99,8 @@ def test_one_ppo_update_changes_the_parameters(name):
     before = [p.detach().clone() for p in params]
     optim = torch.optim.Adam(params, lr=1e-3)
     minibatch = _first_minibatch(td)
-    out = loss_module(minibatch)
+    with replay_gumbel_noise(actor):
+        out = loss_module(minibatch)
     loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
     assert torch.isfinite(loss)
     optim.zero_grad()

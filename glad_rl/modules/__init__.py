@@ -15,6 +15,7 @@ from glad_rl.modules.encoders import (
     GLADEncoder,
     TerrainEncoder,
     make_encoder,
+    replay_gumbel_noise,
 )
 from glad_rl.modules.feature_cnn import FeatureCNN
 
@@ -30,6 +31,7 @@ __all__ = [
     "TerrainEncoder",
     "make_actor_critic",
     "make_encoder",
+    "replay_gumbel_noise",
     "sample_gumbel",
     "straight_through_topk",
     "terrain_encoder_module",

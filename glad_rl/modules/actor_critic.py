@@ -3,11 +3,12 @@
 PPO consistency (the importance ratio is exactly 1 before the first gradient step):
 
 - **Gumbel noise.** In training mode the actor's GLAD top-K uses Gumbel-perturbed scores. The encoder's
-  TensorDictModule writes the noise it used to ``gumbel_noise_key`` (shape ``(*batch, N)``) and *re-uses*
-  that entry whenever it is already present. The rollout therefore stores its draw next to the action,
-  and ``ClipPPOLoss``'s re-run of the actor sees the identical selection. torchrl's ``step_mdp`` does not
-  carry the entry to the next step (it is not in the env's specs), so every step draws fresh noise. Keep
-  the actor in ``train()`` for both rollout and update; ``eval()`` gives deterministic hard top-K.
+  TensorDictModule writes the noise it used to ``gumbel_noise_key`` (shape ``(*batch, N)``) next to the
+  action. Inside :func:`replay_gumbel_noise` it re-uses that stored entry instead of drawing: wrap the PPO
+  loss in it, and ``ClipPPOLoss``'s re-run of the actor sees the rollout's exact selection. Outside it
+  (rollouts) fresh noise is drawn every call; this must be the default because torchrl's ``step_mdp``
+  (``keep_other=True``) carries a step's policy outputs, the noise included, into the next step's input.
+  Keep the actor in ``train()`` for rollout and update; ``eval()`` gives deterministic hard top-K.
 - **Critic.** The critic shares the encoder's modules but selects by hard top-K in every mode: the value
   is then a deterministic function of the state, so GAE (which runs the critic under ``vmap``, where
   random draws are refused), value clipping and the value loss all see the same value, and the Gumbel
@@ -45,8 +46,9 @@ def terrain_encoder_module(
 ) -> TensorDictModule:
     """Wrap ``encoder`` as a TensorDictModule reading ``map_key``, ``proprio_key`` and writing ``out_key``.
 
-    Encoders that draw Gumbel noise also read ``gumbel_noise_key`` when present (``strict=False``: absent
-    means draw fresh) and write the noise used back to it (zeros in eval mode).
+    Encoders that draw Gumbel noise also write the noise they used to ``gumbel_noise_key`` (zeros in eval
+    mode) and read it back (``strict=False``: absent gives None) for replay inside
+    :func:`replay_gumbel_noise`.
     """
     if encoder.uses_gumbel:
         return TensorDictModule(

@@ -9,6 +9,7 @@ same :class:`OneQueryAttention` (16 heads, standard output projection, no dropou
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import functools
 
@@ -30,6 +31,7 @@ class TerrainEncoder(nn.Module):
             or None when the encoder never reads the proprioception.
         output_dim: size of the terrain embedding.
         uses_gumbel: whether ``forward`` draws Gumbel noise in training mode.
+        replay_noise: while True, :meth:`encode` re-uses the stored noise it is given (PPO update).
     """
 
     uses_gumbel = False
@@ -44,6 +46,7 @@ class TerrainEncoder(nn.Module):
         self.proprio_proj = nn.Linear(proprio_dim, self.embed_dim) if uses_proprio else None
         self.seed = seed
         self._generators: dict[torch.device, torch.Generator] = {}
+        self.replay_noise = False
 
     @property
     def num_features(self) -> int:
@@ -172,10 +175,22 @@ class GLADEncoder(TerrainEncoder):
         out, attention, _ = self._run(height_map, proprio, gumbel_noise, return_attention)
         return self._unflatten(height_map.shape[:-3], out, attention)
 
-    def encode(self, height_map, proprio, gumbel_noise=None):
-        """Embedding and the Gumbel noise actually used ``(..., N)`` (zeros in eval mode), for storage in
-        the rollout so a later re-run reproduces the same selection."""
+    def encode(self, height_map, proprio, stored_noise=None):
+        """TensorDict entry point: embedding and the Gumbel noise actually used ``(..., N)`` (zeros in eval
+        mode), for storage next to the action.
+
+        ``stored_noise`` (what the tensordict holds) is replayed only while :attr:`replay_noise` is set
+        (see :func:`replay_gumbel_noise`); otherwise fresh noise is drawn, because torchrl's ``step_mdp``
+        carries a step's policy outputs into the next step's tensordict, where they are stale.
+        """
         lead = height_map.shape[:-3]
+        gumbel_noise = None
+        if self.replay_noise and self.training and self.uses_gumbel:
+            if stored_noise is None:
+                raise ValueError(
+                    "replay_gumbel_noise is active but the tensordict holds no stored Gumbel noise"
+                )
+            gumbel_noise = stored_noise
         out, _, noise = self._run(height_map, proprio, gumbel_noise, False)
         if noise is None:
             noise = torch.zeros(*lead, self.num_features, device=height_map.device)
@@ -310,6 +325,22 @@ class AMEGCEncoder(AMEEncoder):
         out, weights = self.attention(query, feats)
         out = torch.cat([out, glob.to(out.dtype)], dim=-1)
         return self._unflatten(height_map.shape[:-3], out, self._attention_dict(weights, return_attention))
+
+
+@contextlib.contextmanager
+def replay_gumbel_noise(*modules: nn.Module):
+    """Within this context every :class:`TerrainEncoder` inside ``modules`` replays the Gumbel noise stored
+    in the tensordict instead of drawing fresh noise: wrap PPO's loss (its re-run of the actor) in it, so
+    the importance ratio starts at exactly 1. Rollouts run outside it and always draw fresh noise."""
+    encoders = {id(m): m for module in modules for m in module.modules() if isinstance(m, TerrainEncoder)}
+    previous = {key: enc.replay_noise for key, enc in encoders.items()}
+    for enc in encoders.values():
+        enc.replay_noise = True
+    try:
+        yield
+    finally:
+        for key, enc in encoders.items():
+            enc.replay_noise = previous[key]
 
 
 ENCODERS = {
