@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -78,7 +78,6 @@ class EvalConfig:
     hole_fraction: float = 0.0  # fraction of map cells knocked out, then filled (robustness)
     map_key: str = "height_map"
     attention_metrics: bool = True
-    extra: dict = field(default_factory=dict)  # free-form protocol notes copied into the JSON
 
     def validate(self) -> None:
         bad = [c for c in self.courses if c not in COURSE_VX]
@@ -227,7 +226,6 @@ def _judge(nxt: TensorDictBase, finish_x: torch.Tensor, active: torch.Tensor, su
     crossed = (nxt.get("base_pos_w")[:, 0] >= finish_x) & active
     won = crossed & ~failed  # across the line in a step that did not end in a fall or contact
     success |= won
-    cause[won] = -1
     active &= ~(won | failed)
 
 
