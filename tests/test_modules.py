@@ -143,6 +143,17 @@ def test_gumbel_generator_is_seeded():
     assert not torch.equal(a.draw_gumbel(shape, cpu), GLADEncoder(P, seed=4).draw_gumbel(shape, cpu))
 
 
+def test_gumbel_generator_state_travels_with_the_state_dict():
+    enc = GLADEncoder(P, seed=1)
+    shape, cpu = torch.Size([2]), torch.device("cpu")
+    enc.draw_gumbel(shape, cpu)
+    state = enc.state_dict()
+    expected = enc.draw_gumbel(shape, cpu)
+    resumed = GLADEncoder(P, seed=99)
+    resumed.load_state_dict(state)
+    assert torch.equal(resumed.draw_gumbel(shape, cpu), expected)
+
+
 def test_changing_k_at_inference():
     enc = _encoder("glad").eval()
     hmap, proprio = _inputs()

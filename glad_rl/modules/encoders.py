@@ -78,6 +78,17 @@ class TerrainEncoder(nn.Module):
             self._generators[device] = gen
         return sample_gumbel((*batch_shape, self.num_features), gen, device)
 
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """Gumbel generator states by device, saved in ``state_dict()`` so a checkpoint resumes the draws."""
+        return {str(device): gen.get_state() for device, gen in self._generators.items()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        self._generators.clear()  # twins share this dict, so both resume
+        for device, gen_state in state.items():
+            gen = torch.Generator(device=device)
+            gen.set_state(gen_state)
+            self._generators[torch.device(device)] = gen
+
     def _features(self, height_map: torch.Tensor, proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flattened CNN features (B, N, D) and proprio (B, P); checks shapes."""
         feats = self.cnn(height_map)
