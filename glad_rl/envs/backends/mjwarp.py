@@ -44,6 +44,11 @@ __all__ = ["MujocoWarpBackend", "default_contact_sizes"]
 _PER_WORLD_FIELDS = ("pair_friction", "body_mass", "body_subtreemass",
                      "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0")
 
+# Data.overflow bits: buffers too small (contacts or constraints dropped: warned, counted) and
+# solver iteration caps reached (the solution is less converged: counted only).
+_SOLVER_LIMITS = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
+_BUFFER_OVERFLOWS = int(mjw.OverflowType.ALL) & ~_SOLVER_LIMITS
+
 # Peak counters written on the device every substep: total contacts (all worlds), broadphase
 # candidates (all worlds), largest constraint-row count of any one world.
 _PEAK_NACON, _PEAK_NCOLLISION, _PEAK_NEFC = 0, 1, 2
@@ -179,6 +184,7 @@ class MujocoWarpBackend:
         self._graphs: dict[str, object] = {}  # CUDA graphs by the name of the work they replay
         self._steps_since_check = 0
         self.overflow_count = 0
+        self.solver_limit_count = 0
         self.peak_nacon = 0
         self.peak_nefc = 0
         # Sensors (and poses) of the initial state, so sensordata is valid before the first step.
@@ -267,8 +273,9 @@ class MujocoWarpBackend:
     def check_overflow(self) -> int:
         """Read the device's overflow flags and peak counts (one host sync); warn on overflow.
 
-        Returns the number of worlds that overflowed since the last check; :attr:`overflow_count`
-        accumulates it, :attr:`peak_nacon` / :attr:`peak_nefc` hold the largest counts seen.
+        Returns the number of worlds whose buffers overflowed since the last check; :attr:`overflow_count`
+        accumulates it, :attr:`solver_limit_count` counts worlds whose solver or line search hit its
+        iteration cap (no warning), :attr:`peak_nacon` / :attr:`peak_nefc` hold the largest counts seen.
         """
         self._steps_since_check = 0
         self._sync_torch_to_warp()
@@ -276,16 +283,18 @@ class MujocoWarpBackend:
         peaks = self._peaks_t.tolist()
         self.peak_nacon = max(self.peak_nacon, peaks[_PEAK_NACON])
         self.peak_nefc = max(self.peak_nefc, peaks[_PEAK_NEFC])
-        n_over = int((flags != 0).sum())
+        self.solver_limit_count += int(((flags & _SOLVER_LIMITS) != 0).sum())
+        buffer_flags = flags & _BUFFER_OVERFLOWS
+        n_over = int((buffer_flags != 0).sum())
         if n_over:
-            kinds = mjw.OverflowType(_or_reduce(flags))
+            kinds = mjw.OverflowType(_or_reduce(buffer_flags))
             warnings.warn(
                 f"mujoco_warp buffer overflow in {n_over} of {self.num_envs} worlds ({kinds!r}): peak "
                 f"contacts {peaks[_PEAK_NACON]} (broadphase {peaks[_PEAK_NCOLLISION]}) of "
                 f"naconmax={self.naconmax}, peak constraint rows {peaks[_PEAK_NEFC]} of njmax={self.njmax}; "
                 "contacts or constraints were dropped: raise nconmax / njmax", RuntimeWarning, stacklevel=2)
             self.overflow_count += n_over
-            self._overflow.zero_()
+        self._overflow.zero_()
         return n_over
 
     # -- internals ---------------------------------------------------------------------------------
