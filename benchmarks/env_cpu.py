@@ -1,0 +1,123 @@
+"""Env policy steps/s (observations, rewards, resets included) vs raw ``mujoco.rollout`` of the same model.
+
+``python benchmarks/env_cpu.py --num-envs 16 64 --steps 200 --out results/``
+
+Both sides step the same compiled model (G1 + terrain of ``--terrain``) with the env's substeps per
+policy step on ``--threads`` rollout threads. The env side calls ``env.step_and_maybe_reset`` with a
+fixed random action; the raw side replays the very states and ctrls that env run stepped, calling only
+``Rollout.rollout`` on preallocated arrays. Prints a table and writes ``env_cpu.json`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
+
+from glad_rl.envs import make_env
+
+
+def record_env_inputs(num_envs: int, steps: int, terrain, stage: int, threads: int
+                      ) -> tuple[mujoco.MjModel, int, list[np.ndarray], list[np.ndarray]]:
+    """Run the env once and record, per policy step, the physics state and ctrl its backend stepped.
+
+    The raw side then replays exactly these rollouts, so both sides do the same physics work (a fallen
+    robot has more contacts than a standing one, so timing raw stepping from other states would not
+    compare like with like). Reads the CPU backend's state array (``_state``) for that purpose.
+    """
+    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, seed=0, nthread=threads)
+    backend = env.backend
+    states, ctrls = [], []
+    step = backend.step
+
+    def recording_step(ctrl):
+        states.append(backend._state.copy())
+        ctrls.append(np.repeat(ctrl.double().numpy()[:, None, :], backend.substeps, axis=1))
+        step(ctrl)
+
+    backend.step = recording_step
+    _run_env(env, steps, warmup=0)
+    return backend.model, backend.substeps, states, ctrls
+
+
+def bench_raw(model: mujoco.MjModel, substeps: int, states: list[np.ndarray], ctrls: list[np.ndarray],
+              threads: int) -> float:
+    """Policy steps/s (x num_envs) of bare ``Rollout.rollout`` calls over the recorded states/ctrls."""
+    num_envs = states[0].shape[0]
+    out_state = np.empty((num_envs, substeps, states[0].shape[1]))
+    out_sens = np.empty((num_envs, substeps, model.nsensordata))
+    models = [model] * num_envs
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    with rollout.Rollout(nthread=threads) as pool:
+        t0 = time.perf_counter()
+        for state, ctrl in zip(states, ctrls, strict=True):
+            pool.rollout(models, datas, state, ctrl, skip_checks=True, nstep=substeps, state=out_state,
+                         sensordata=out_sens)
+        dt = time.perf_counter() - t0
+    return len(states) * num_envs / dt
+
+
+def _run_env(env, steps: int, warmup: int = 5) -> float:
+    """Step ``env`` with a fixed N(0, 0.3) action, auto-resetting done envs; policy steps/s (x num_envs)."""
+    gen = torch.Generator().manual_seed(0)
+    action = (0.3 * torch.randn(env.num_envs, 29, generator=gen)).to(env.device)
+    td = env.reset()
+    td["action"] = action
+    for _ in range(warmup):
+        _, td = env.step_and_maybe_reset(td)
+        td["action"] = action
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        _, td = env.step_and_maybe_reset(td)
+        td["action"] = action
+    return steps * env.num_envs / (time.perf_counter() - t0)
+
+
+def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str) -> float:
+    """Env policy steps/s (x num_envs), observations, rewards and resets included."""
+    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads)
+    return _run_env(env, steps)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--num-envs", type=int, nargs="+", default=[16, 64])
+    p.add_argument("--steps", type=int, default=200, help="policy steps timed per setting")
+    p.add_argument("--terrain", default="flat", help="'flat', 'a'..'d' or 'layout'")
+    p.add_argument("--stage", type=int, default=1)
+    p.add_argument("--threads", type=int, default=os.cpu_count())
+    p.add_argument("--device", default="cpu", help="torch device of the env tensors (physics is CPU)")
+    p.add_argument("--out", default=None, help="folder for env_cpu.json")
+    a = p.parse_args(argv)
+    terrain = None if a.terrain == "layout" else a.terrain
+    rows = []
+    for n in a.num_envs:
+        model, substeps, states, ctrls = record_env_inputs(n, a.steps, terrain, a.stage, a.threads)
+        raw = bench_raw(model, substeps, states, ctrls, min(a.threads, n))
+        env = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device)
+        rows.append({"num_envs": n, "raw_policy_steps_per_s": raw, "env_steps_per_s": env,
+                     "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw})
+    print(f"terrain={a.terrain} stage={a.stage} substeps={substeps} threads={a.threads} device={a.device}")
+    print(f"{'envs':>6} {'raw rollout (steps/s)':>22} {'env (steps/s)':>14} {'ratio':>6}")
+    for r in rows:
+        print(f"{r['num_envs']:>6} {r['raw_policy_steps_per_s']:>22.0f} {r['env_steps_per_s']:>14.0f} "
+              f"{r['ratio']:>6.2f}")
+    if a.out:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        meta = {"terrain": a.terrain, "stage": a.stage, "substeps": substeps, "threads": a.threads,
+                "device": a.device, "cpu_count": os.cpu_count(), "machine": platform.machine(),
+                "torch": torch.__version__, "mujoco": mujoco.__version__, "steps": a.steps}
+        (out / "env_cpu.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
