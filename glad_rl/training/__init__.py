@@ -1,7 +1,7 @@
 """PPO training: typed configs, the trainer, checkpoints, the observation normaliser."""
 
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
-from glad_rl.training.build import NORM_KEYS, build_trainer, make_logger
+from glad_rl.training.build import NORM_KEYS, build_trainer, make_logger, make_training_env
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from glad_rl.training.config import BACKEND_NAMES, LOGGER_NAMES, PPOConfig, TrainConfig, small_demo_config
 from glad_rl.training.normalizer import RunningObsNorm
@@ -10,4 +10,4 @@ from glad_rl.training.trainer import NonFiniteError, PPOTrainer
 
 __all__ = ["AdaptiveKLSchedule", "BACKEND_NAMES", "LOGGER_NAMES", "NORM_KEYS", "NonFiniteError", "PPOConfig",
            "PPOTrainer", "RunningObsNorm", "TrainConfig", "build_trainer", "gaussian_kl", "load_checkpoint",
-           "load_policy", "make_logger", "save_checkpoint", "small_demo_config"]
+           "load_policy", "make_logger", "make_training_env", "save_checkpoint", "small_demo_config"]

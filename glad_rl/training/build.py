@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch
-from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
 from glad_rl.training.config import TrainConfig
@@ -25,19 +25,6 @@ def make_logger(cfg: TrainConfig) -> Logger:
     raise ValueError(f"unknown logger {cfg.logger!r}; choose csv or tensorboard")
 
 
-def find_curriculum(env: EnvBase):
-    """The env's ``TerrainCurriculum`` transform, or None (flat ground / test courses)."""
-    if not isinstance(env, TransformedEnv):
-        return None
-    from glad_rl.envs.transforms import TerrainCurriculum
-
-    if isinstance(env, TransformedEnv):
-        for t in env.transform:
-            if isinstance(t, TerrainCurriculum):
-                return t
-    return None
-
-
 def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None) -> PPOTrainer:
     """Build the env (unless given), the encoder's actor-critic and the trainer for ``cfg``."""
     from glad_rl.modules import make_actor_critic
@@ -47,17 +34,34 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     # generator; it is seeded here and its state goes into every checkpoint.
     torch.manual_seed(cfg.seed)
     if env is None:
-        from glad_rl.envs import make_env
-
-        env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
-                       device=cfg.device, seed=cfg.seed, **cfg.env_overrides)
+        env = make_training_env(cfg)
+    base = env.base_env if isinstance(env, TransformedEnv) else env
     actor, critic = make_actor_critic(
         cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
         seed=cfg.seed, device=env.device)
+    # Generator states that go into checkpoints: the env's (spawns, commands, noise) and the
+    # curriculum's (random level after the top one). Both are private attributes of their owners.
     generators = {}
-    env_gen = getattr(env, "generator", None)
-    if isinstance(env_gen, torch.Generator):
-        generators["env"] = env_gen
-    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, curriculum=find_curriculum(env),
+    if isinstance(getattr(base, "_gen", None), torch.Generator):
+        generators["env"] = base._gen
+    if isinstance(env, TransformedEnv):
+        transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+        for i, t in enumerate(transforms):
+            if isinstance(getattr(t, "_gen", None), torch.Generator):
+                generators[f"transform{i}"] = t._gen
+    levels_owner = base if hasattr(base, "levels") else None
+    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, levels_owner=levels_owner,
                       logger=make_logger(cfg) if logger is None else logger, generators=generators)
+
+
+def make_training_env(cfg: TrainConfig) -> EnvBase:
+    """``make_env`` for ``cfg``, with the ten-level ``TerrainCurriculum`` on the curriculum layout."""
+    from glad_rl.envs import make_env
+    from glad_rl.envs.transforms import TerrainCurriculum
+
+    env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
+                   device=cfg.device, seed=cfg.seed, **cfg.env_overrides)
+    if cfg.terrain is None:
+        env = TransformedEnv(env, TerrainCurriculum(seed=cfg.seed))
+    return env

@@ -23,7 +23,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from glad_rl.collectors import RolloutCollector
-from glad_rl.modules import update_batchnorm_stats
+from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from glad_rl.training.config import TrainConfig
@@ -44,37 +44,6 @@ class _ClipPPOLossKL(ClipPPOLoss):
         return out
 
 
-def _gumbel_generator_dicts(*modules) -> list[dict]:
-    """The per-device Gumbel generator dicts of every encoder (twins share one dict; deduplicated).
-
-    Reads the encoders' ``_generators`` (glad_rl.modules keeps no public accessor yet).
-    """
-    dicts = {}
-    for module in modules:
-        for m in module.modules():
-            gens = getattr(m, "_generators", None)
-            if hasattr(m, "draw_gumbel") and isinstance(gens, dict):
-                dicts[id(gens)] = gens
-    return list(dicts.values())
-
-
-def _gumbel_states(*modules) -> list[dict[str, torch.Tensor]]:
-    dicts = _gumbel_generator_dicts(*modules)
-    return [{str(dev): g.get_state() for dev, g in gens.items()} for gens in dicts]
-
-
-def _set_gumbel_states(states: list[dict[str, torch.Tensor]], *modules) -> None:
-    dicts = _gumbel_generator_dicts(*modules)
-    if len(states) != len(dicts):
-        raise ValueError(f"checkpoint holds {len(states)} Gumbel generator sets, the model has {len(dicts)}")
-    for gens, state in zip(dicts, states, strict=True):
-        gens.clear()
-        for dev, st in state.items():
-            g = torch.Generator(device=dev)
-            g.set_state(st)
-            gens[torch.device(dev)] = g
-
-
 class PPOTrainer:
     """Trains ``actor``/``critic`` on ``env`` with PPO; one instance per run.
 
@@ -86,8 +55,8 @@ class PPOTrainer:
         critic: ``ValueOperator`` reading ``norm_keys["critic"][1]`` and the raw critic map.
         norm_keys: ``{"actor": (raw_key, normalised_key, dim), "critic": (...)}``: which
             observation each normaliser reads and where it writes.
-        curriculum: optional object with ``levels`` (tensor (num_envs,) int64) and
-            ``set_levels(levels)``, saved in / restored from checkpoints.
+        levels_owner: optional object whose ``levels`` attribute (tensor (num_envs,) int64) holds
+            the curriculum levels (the base env); saved in / restored into checkpoints.
         logger: a torchrl logger (``log_scalar(name, value, step)``), or None.
         generators: extra ``torch.Generator`` s whose state goes into checkpoints (the env's).
         bn_map_key: map key fed to :func:`glad_rl.modules.update_batchnorm_stats` once per
@@ -95,10 +64,10 @@ class PPOTrainer:
     """
 
     def __init__(self, cfg: TrainConfig, env: EnvBase, actor: ProbabilisticTensorDictSequential,
-                 critic: TensorDictModuleBase, norm_keys: dict, curriculum=None, logger=None,
+                 critic: TensorDictModuleBase, norm_keys: dict, levels_owner=None, logger=None,
                  generators: dict[str, torch.Generator] | None = None, bn_map_key: str | None = "height_map"):
         cfg.validate()
-        self.cfg, self.env, self.logger, self.curriculum = cfg, env, logger, curriculum
+        self.cfg, self.env, self.logger, self.levels_owner = cfg, env, logger, levels_owner
         self.device = env.device
         p = cfg.ppo
         (a_raw, a_norm, a_dim), (c_raw, c_norm, c_dim) = norm_keys["actor"], norm_keys["critic"]
@@ -135,6 +104,11 @@ class PPOTrainer:
         self.out = Path(cfg.out)
 
     # ------------------------------------------------------------------ one iteration
+    def compute_loss(self, minibatch: TensorDictBase) -> TensorDictBase:
+        """ClipPPOLoss on ``minibatch``, replaying the rollout's Gumbel draws (so the first ratio is 1)."""
+        with replay_gumbel_noise(self.policy):
+            return self.loss(minibatch)
+
     def update(self, batch: TensorDictBase) -> dict[str, float]:
         """GAE over the rollout ``batch`` (N, T), then ``epochs`` x ``minibatches`` clipped-PPO steps."""
         p = self.cfg.ppo
@@ -154,7 +128,7 @@ class PPOTrainer:
             perm = torch.randperm(n, generator=self.minibatch_rng, device=self.device)
             for i in range(p.minibatches):
                 mb = flat[perm[i * mb_size:(i + 1) * mb_size]]
-                out = self.loss(mb)
+                out = self.compute_loss(mb)
                 total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 kl = gaussian_kl(mb.get(self._dist_keys["loc"]), mb.get(self._dist_keys["scale"]),
                                  self.loss.last_dist).detach()
@@ -270,11 +244,10 @@ class PPOTrainer:
         opt_state = {i: cpu(s) for i, s in opt["state"].items()}
         rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
                "numpy": self.np_rng.bit_generator.state,
-               "generators": {k: g.get_state() for k, g in self.generators.items()},
-               "gumbel": _gumbel_states(self.actor, self.critic)}
+               "generators": {k: g.get_state() for k, g in self.generators.items()}}
         if torch.cuda.is_available():
             rng["torch_cuda"] = torch.cuda.get_rng_state_all()
-        levels = None if self.curriculum is None else self.curriculum.levels.detach().cpu().clone()
+        levels = None if self.levels_owner is None else self.levels_owner.levels.detach().cpu().clone()
         return {"encoder": self.cfg.encoder, "stage": self.cfg.stage, "iteration": self.iteration,
                 "action_dim": int(self.env.action_spec.shape[-1]),
                 "config": self.cfg.to_dict(), "actor": cpu(self.actor.state_dict()),
@@ -313,12 +286,11 @@ class PPOTrainer:
             torch.cuda.set_rng_state_all(rng["torch_cuda"])
         self.minibatch_rng.set_state(rng["minibatch"])
         self.np_rng.bit_generator.state = rng["numpy"]
-        _set_gumbel_states(rng["gumbel"], self.actor, self.critic)
         for k, g in self.generators.items():
             if k not in rng["generators"]:
                 raise ValueError(f"checkpoint {path!r} has no state for generator {k!r}")
             g.set_state(rng["generators"][k])
-        if self.curriculum is not None and state["curriculum_levels"] is not None:
-            self.curriculum.set_levels(state["curriculum_levels"].to(self.device))
+        if self.levels_owner is not None and state["curriculum_levels"] is not None:
+            self.levels_owner.levels = state["curriculum_levels"].to(self.device)
         self.iteration = int(state["iteration"])
         self.restart_episodes()

@@ -1,0 +1,82 @@
+"""Checkpoint format, validation errors and checkpoint -> policy loading."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from glad_rl.training import (
+    PPOConfig,
+    build_trainer,
+    load_checkpoint,
+    load_policy,
+    save_checkpoint,
+    small_demo_config,
+)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    out = tmp_path_factory.mktemp("run")
+    cfg = small_demo_config(num_envs=2, iterations=1, checkpoint_every=1, out=str(out),
+                            ppo=PPOConfig(steps_per_env=4, epochs=1, minibatches=2))
+    trainer = build_trainer(cfg)
+    trainer.train(progress=False)
+    torch.set_num_threads(n)
+    return trainer, out / "checkpoints" / "last.pt"
+
+
+def test_checkpoint_loads_with_weights_only(trained):
+    _, path = trained
+    state = torch.load(path, weights_only=True)
+    assert state["format"] == "glad_rl.ppo_checkpoint" and state["encoder"] == "glad"
+    assert state["iteration"] == 1 and state["stage"] == 1
+    assert state["config"]["ppo"]["steps_per_env"] == 4
+    for key in ("actor", "critic", "actor_norm", "critic_norm", "optimizer", "rng"):
+        assert state[key], key
+    assert {"torch", "minibatch", "numpy", "generators"} <= set(state["rng"])
+    assert "env" in state["rng"]["generators"]
+
+
+def test_other_encoder_is_rejected(trained):
+    _, path = trained
+    with pytest.raises(ValueError, match="'glad' policy.*'ame'"):
+        load_checkpoint(path, encoder="ame")
+
+
+def test_non_checkpoint_files_are_rejected(tmp_path):
+    text = tmp_path / "notes.pt"
+    text.write_text("not a checkpoint")
+    with pytest.raises(ValueError, match="not a glad_rl checkpoint"):
+        load_checkpoint(text)
+    other = tmp_path / "weights.pt"
+    torch.save({"weight": torch.zeros(3)}, other)
+    with pytest.raises(ValueError, match="not a glad_rl checkpoint"):
+        load_checkpoint(other)
+    incomplete = tmp_path / "incomplete.pt"
+    save_checkpoint({"encoder": "glad"}, incomplete)
+    with pytest.raises(ValueError, match="missing"):
+        load_checkpoint(incomplete)
+    with pytest.raises(FileNotFoundError):
+        load_checkpoint(tmp_path / "absent.pt")
+
+
+def test_load_policy_reproduces_trained_actor(trained):
+    trainer, path = trained
+    policy = load_policy(path)
+    gen = torch.Generator().manual_seed(0)
+    obs = TensorDict(proprio=torch.randn(5, 96, generator=gen),
+                     height_map=torch.randn(5, 33, 21, 3, generator=gen), batch_size=[5])
+    trainer.policy.eval()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = trainer.policy(obs.clone())["action"]
+        got = policy(obs.clone())["action"]
+        again = policy(obs.clone())["action"]
+    trainer.policy.train()
+    torch.testing.assert_close(got, want)
+    assert torch.equal(got, again)  # eval: deterministic, and the normaliser does not move
+    assert torch.equal(policy.module[0].stats[0].count, trainer.actor_norm.stats[0].count)

@@ -1,0 +1,168 @@
+"""End-to-end PPO runs on the real CPU env and modules (tiny sizes)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+
+from glad_rl.modules import ENCODERS
+from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, small_demo_config
+
+RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py"
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    # Two cores shared with MuJoCo's threads: torch's spinning intra-op threads slow everything 10x.
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def tiny_cfg(out, **kw):
+    base = dict(num_envs=2, iterations=2, checkpoint_every=2,
+                ppo=PPOConfig(steps_per_env=4, epochs=2, minibatches=2))
+    return small_demo_config(out=str(out), **{**base, **kw})
+
+
+def load_recipe():
+    spec = importlib.util.spec_from_file_location("ppo_glad_recipe", RECIPE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def params(module):
+    return {k: v.clone() for k, v in module.state_dict().items() if torch.is_tensor(v)}
+
+
+def assert_same_state(a, b, name):
+    pa, pb = params(a), params(b)
+    assert pa.keys() == pb.keys(), name
+    for k in pa:
+        assert torch.equal(pa[k], pb[k]), (name, k)
+
+
+@pytest.mark.slow
+def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    status = load_recipe().main(["--no-progress"])  # the no-flag default (progress bar off for the log)
+    assert status == "done"
+    assert "Small CPU demo" in capsys.readouterr().out
+    run = tmp_path / "runs" / "demo"
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["iteration"] == small_demo_config().iterations
+    assert ckpt["encoder"] == "glad"
+    for name in ("episode_return", "reward_per_step", "terrain_level", "kl", "lr", "loss_critic",
+                 "env_steps_per_s", "iteration_time_s", "fall_rate", "episode_length"):
+        lines = (run / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
+        assert len(lines) == small_demo_config().iterations, name
+    assert list((run / "logs" / "scalars" / "reward_terms").glob("*.csv"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("encoder", sorted(ENCODERS))
+def test_every_encoder_trains_two_iterations(tmp_path, encoder):
+    trainer = build_trainer(tiny_cfg(tmp_path, encoder=encoder))
+    before = params(trainer.actor)
+    assert trainer.train(progress=False) == "done"
+    assert trainer.iteration == 2
+    after = params(trainer.actor)
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt", encoder=encoder)["iteration"] == 2
+
+
+@pytest.mark.slow
+def test_resume_reproduces_uninterrupted_run(tmp_path):
+    full = build_trainer(tiny_cfg(tmp_path / "full", iterations=4))
+    logs = []
+    full.train(progress=False, on_iteration=lambda i, m: logs.append((i, m["reward_per_step"], m["kl"])))
+
+    first = build_trainer(tiny_cfg(tmp_path / "split", iterations=2))
+    first.train(progress=False)
+    resumed = build_trainer(tiny_cfg(tmp_path / "split", iterations=4))
+    resumed.resume(str(tmp_path / "split" / "checkpoints" / "iter_000002.pt"))
+    assert resumed.iteration == 2
+    logs_resumed = []
+    resumed.train(progress=False,
+                  on_iteration=lambda i, m: logs_resumed.append((i, m["reward_per_step"], m["kl"])))
+
+    assert logs_resumed == logs[2:]
+    for name in ("actor", "critic", "actor_norm", "critic_norm"):
+        assert_same_state(getattr(full, name), getattr(resumed, name), name)
+    assert full.optimizer.param_groups[0]["lr"] == resumed.optimizer.param_groups[0]["lr"]
+
+
+@pytest.mark.slow
+def test_stage_two_starts_from_stage_one_checkpoint(tmp_path):
+    stage1 = build_trainer(tiny_cfg(tmp_path / "s1", iterations=1, checkpoint_every=1))
+    stage1.train(progress=False)
+    stage2 = build_trainer(tiny_cfg(tmp_path / "s2", iterations=1, checkpoint_every=1, stage=2, terrain=None))
+    stage2.init_from(str(tmp_path / "s1" / "checkpoints" / "last.pt"))
+    for name in ("actor", "critic", "actor_norm"):
+        assert_same_state(getattr(stage1, name), getattr(stage2, name), name)
+    assert stage2.iteration == 0
+    assert stage2.train(progress=False) == "done"
+    ckpt = load_checkpoint(tmp_path / "s2" / "checkpoints" / "last.pt")
+    assert ckpt["stage"] == 2 and ckpt["curriculum_levels"].shape == (2,)
+    with pytest.raises(ValueError, match="'ame'"):
+        build_trainer(tiny_cfg(tmp_path / "s2b", encoder="ame")).init_from(
+            str(tmp_path / "s1" / "checkpoints" / "last.pt"))
+
+
+@pytest.mark.slow
+def test_first_minibatch_ratio_is_one(tmp_path):
+    trainer = build_trainer(tiny_cfg(tmp_path))
+    batch = trainer.collector.rollout()
+    with torch.no_grad():
+        trainer.gae(batch)
+        out = trainer.compute_loss(batch.reshape(-1))
+    assert abs(float(out["max_ratio"]) - 1) < 1e-5 and abs(float(out["mean_ratio"]) - 1) < 1e-5
+
+
+@pytest.mark.slow
+def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
+    trainer = build_trainer(tiny_cfg(tmp_path, iterations=3, checkpoint_every=1))
+    good = {}
+
+    def poison(i, metrics):  # after iteration 1 is saved, make the critic output NaN
+        if i == 1:
+            good.update(params(trainer.actor))
+            with torch.no_grad():
+                trainer.critic.module.mlp[-1].bias.fill_(float("nan"))
+
+    assert trainer.train(progress=False, on_iteration=poison) == "nan"
+    ckpts = sorted(p.name for p in (tmp_path / "checkpoints").glob("iter_*.pt"))
+    assert ckpts == ["iter_000001.pt"]
+    last = load_checkpoint(tmp_path / "checkpoints" / "last.pt")
+    assert last["iteration"] == 1
+    assert all(torch.equal(last["actor"][k], good[k]) for k in good)
+
+
+@pytest.mark.slow
+def test_ctrl_c_saves_last_finished_iteration(tmp_path):
+    trainer = build_trainer(tiny_cfg(tmp_path, iterations=5, checkpoint_every=10))
+
+    def interrupt(i, metrics):
+        if i == 2:
+            raise KeyboardInterrupt
+
+    assert trainer.train(progress=False, on_iteration=interrupt) == "interrupted"
+    # Interrupted inside iteration 2's bookkeeping: the saved state is the one after iteration 1.
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] == 1
+
+
+@pytest.mark.slow
+def test_return_improves_on_flat_ground(tmp_path):
+    """Seeded, loose: the mean reward per step of the last iterations beats the first ones."""
+    cfg = small_demo_config(num_envs=8, iterations=12, checkpoint_every=100, out=str(tmp_path),
+                            ppo=PPOConfig(steps_per_env=24, minibatches=2))
+    trainer = build_trainer(cfg)
+    rewards = []
+    trainer.train(progress=False, on_iteration=lambda i, m: rewards.append(m["reward_per_step"]))
+    first, last = sum(rewards[:3]) / 3, sum(rewards[-3:]) / 3
+    assert last > first + 0.1 * abs(first), rewards

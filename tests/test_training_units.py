@@ -1,0 +1,100 @@
+"""Unit tests of the training pieces: normaliser, adaptive learning rate, configs, recipe flags."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
+
+
+def test_normalizer_matches_batch_statistics_and_is_frozen_between_updates():
+    gen = torch.Generator().manual_seed(0)
+    norm = RunningObsNorm(["x"], ["x_n"], [(3,)], eps=0.0)
+    data = torch.randn(300, 3, generator=gen) * torch.tensor([1.0, 2.0, 5.0]) + torch.tensor([0.0, 1.0, -3.0])
+    for chunk in data.split(100):  # merged in three updates == one pass over everything
+        norm.update(TensorDict(x=chunk.reshape(10, 10, 3), batch_size=[10, 10]))
+    torch.testing.assert_close(norm.stats[0].mean, data.mean(0))
+    torch.testing.assert_close(norm.stats[0].var, data.var(0, unbiased=False))
+    td = TensorDict(x=data, batch_size=[300])
+    out = norm(td)["x_n"]
+    torch.testing.assert_close(out.mean(0), torch.zeros(3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(out.std(0, unbiased=False), torch.ones(3), atol=1e-4, rtol=0)
+    before = norm.state_dict()
+    norm(TensorDict(x=data * 100, batch_size=[300]))  # forward never changes the statistics
+    assert all(torch.equal(before[k], v) for k, v in norm.state_dict().items())
+    assert torch.equal(td["x"], data)  # raw observation left in place
+
+
+def test_normalizer_rejects_bad_keys():
+    with pytest.raises(ValueError, match="same length"):
+        RunningObsNorm(["a", "b"], ["a_n"], [(1,), (1,)])
+    with pytest.raises(ValueError, match="must differ"):
+        RunningObsNorm(["a"], ["a"], [(1,)])
+
+
+def test_adaptive_lr_follows_rsl_rl_rule():
+    opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1e-3)
+    sched = AdaptiveKLSchedule(opt, desired_kl=0.01, lr_min=1e-5, lr_max=1e-2)
+    assert sched.step(0.05) == pytest.approx(1e-3 / 1.5)  # kl > 2 target: down
+    assert sched.step(0.01) == pytest.approx(1e-3 / 1.5)  # within band: unchanged
+    assert sched.step(0.001) == pytest.approx(1e-3)  # kl < target / 2: up
+    for _ in range(50):
+        sched.step(1.0)
+    assert sched.lr == pytest.approx(1e-5)  # clamped
+    with pytest.raises(ValueError, match="desired_kl"):
+        AdaptiveKLSchedule(opt, desired_kl=0.0, lr_min=1e-5, lr_max=1e-2)
+
+
+def test_gaussian_kl_is_exact():
+    loc0, scale0 = torch.zeros(4, 2), torch.ones(4, 2)
+    normal = torch.distributions.Normal(torch.ones(4, 2), 2 * torch.ones(4, 2))
+    new = torch.distributions.Independent(normal, 1)
+    # KL(N(0,1) || N(1,2)) per dim = log 2 + (1 + 1) / 8 - 0.5
+    want = 2 * (torch.log(torch.tensor(2.0)) + 0.25 - 0.5)
+    torch.testing.assert_close(gaussian_kl(loc0, scale0, new), want)
+    with pytest.raises(ValueError, match="Normal"):
+        gaussian_kl(loc0, scale0, torch.distributions.Categorical(logits=torch.zeros(4, 3)))
+
+
+@pytest.mark.parametrize("field,value", [("num_envs", 0), ("stage", 3), ("backend", "gpu"),
+                                         ("logger", "wandb"), ("iterations", 0)])
+def test_train_config_rejects_bad_values(field, value):
+    cfg = TrainConfig()
+    setattr(cfg, field, value)
+    with pytest.raises(ValueError, match=str(value)):
+        cfg.validate()
+
+
+@pytest.mark.parametrize("field,value", [("steps_per_env", 0), ("clip_epsilon", -0.1), ("gamma", 1.5)])
+def test_ppo_config_rejects_bad_values(field, value):
+    cfg = PPOConfig(**{field: value})
+    with pytest.raises(ValueError, match=field.split("_")[0]):
+        cfg.validate()
+
+
+def test_config_round_trips_through_dict():
+    cfg = TrainConfig(encoder="ame", terrain="flat", ppo=PPOConfig(epochs=3))
+    assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+
+
+def test_recipe_flags_build_typed_config():
+    path = Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py"
+    spec = importlib.util.spec_from_file_location("ppo_glad_recipe", path)
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    cfg, demo = recipe.config_from_args(recipe.parse_args([]))
+    assert demo and cfg.num_envs == 4 and cfg.terrain == "flat" and cfg.backend == "cpu"
+    cfg, demo = recipe.config_from_args(recipe.parse_args(
+        ["--paper-scale", "--backend", "warp", "--device", "cuda", "--encoder", "ame_gc", "--epochs", "3",
+         "--lr", "5e-4", "--clip-value", "false"]))
+    assert not demo and cfg.num_envs == 4096 and cfg.iterations == 10_000 and cfg.seed == 42
+    assert cfg.terrain is None and cfg.backend == "warp" and cfg.encoder == "ame_gc"
+    assert cfg.ppo.epochs == 3 and cfg.ppo.lr == 5e-4 and cfg.ppo.clip_value is False
+    assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
+    with pytest.raises(SystemExit):
+        recipe.parse_args(["--encoder", "transformer"])
