@@ -5,7 +5,9 @@
 Both sides step the same compiled model (G1 + terrain of ``--terrain``) with the env's substeps per
 policy step on ``--threads`` rollout threads. The env side calls ``env.step_and_maybe_reset`` with a
 fixed random action; the raw side replays the very states and ctrls that env run stepped, calling only
-``Rollout.rollout`` on preallocated arrays. Prints a table and writes ``env_cpu.json`` to ``--out``.
+``Rollout.rollout`` on preallocated arrays. Runs alternate (``--repeats``), medians are reported, and
+the share of env wall time spent in ``backend.step`` is printed as a load-independent cross-check.
+Prints a table and writes ``env_cpu.json`` to ``--out``.
 """
 
 from __future__ import annotations
@@ -81,10 +83,21 @@ def _run_env(env, steps: int, warmup: int = 5) -> float:
     return steps * env.num_envs / (time.perf_counter() - t0)
 
 
-def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str) -> float:
-    """Env policy steps/s (x num_envs), observations, rewards and resets included."""
+def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str
+              ) -> tuple[float, float]:
+    """(env policy steps/s (x num_envs) with observations, rewards and resets, share of that wall time
+    spent inside ``backend.step``)."""
     env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads)
-    return _run_env(env, steps)
+    backend, step, spent = env.backend, env.backend.step, [0.0]
+
+    def timed_step(ctrl):
+        t0 = time.perf_counter()
+        step(ctrl)
+        spent[0] += time.perf_counter() - t0
+
+    backend.step = timed_step
+    rate = _run_env(env, steps, warmup=0)
+    return rate, spent[0] * rate / (steps * num_envs)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -95,21 +108,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--stage", type=int, default=1)
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--device", default="cpu", help="torch device of the env tensors (physics is CPU)")
+    p.add_argument("--repeats", type=int, default=3, help="alternating raw/env runs; medians reported")
     p.add_argument("--out", default=None, help="folder for env_cpu.json")
     a = p.parse_args(argv)
     terrain = None if a.terrain == "layout" else a.terrain
     rows = []
     for n in a.num_envs:
         model, substeps, states, ctrls = record_env_inputs(n, a.steps, terrain, a.stage, a.threads)
-        raw = bench_raw(model, substeps, states, ctrls, min(a.threads, n))
-        env = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device)
+        raws, envs, shares = [], [], []
+        for _ in range(a.repeats):  # alternate the two sides so load changes hit both alike
+            raws.append(bench_raw(model, substeps, states, ctrls, min(a.threads, n)))
+            rate, share = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device)
+            envs.append(rate)
+            shares.append(share)
+        raw, env = float(np.median(raws)), float(np.median(envs))
         rows.append({"num_envs": n, "raw_policy_steps_per_s": raw, "env_steps_per_s": env,
-                     "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw})
+                     "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw,
+                     "env_physics_share": float(np.median(shares)), "raw_runs": raws, "env_runs": envs})
     print(f"terrain={a.terrain} stage={a.stage} substeps={substeps} threads={a.threads} device={a.device}")
-    print(f"{'envs':>6} {'raw rollout (steps/s)':>22} {'env (steps/s)':>14} {'ratio':>6}")
+    print(f"{'envs':>6} {'raw rollout (steps/s)':>22} {'env (steps/s)':>14} {'ratio':>6} "
+          f"{'physics share':>14}")
     for r in rows:
         print(f"{r['num_envs']:>6} {r['raw_policy_steps_per_s']:>22.0f} {r['env_steps_per_s']:>14.0f} "
-              f"{r['ratio']:>6.2f}")
+              f"{r['ratio']:>6.2f} {r['env_physics_share']:>14.2f}")
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -76,6 +76,7 @@ class G1LocomotionEnv(EnvBase):
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
+        self._term_scale = torch.tensor([w * self.dt for w in self.reward_weights.values()], **f32)
 
         nj = g1.NUM_JOINTS
         self.levels = torch.zeros(n, dtype=torch.long, device=dev)
@@ -208,7 +209,7 @@ class G1LocomotionEnv(EnvBase):
         out = self._outputs(s, {k: torch.zeros(n, device=dev) for k in self.reward_weights},
                             touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false)
         out.update(done=false, terminated=false, truncated=false)
-        return TensorDict(out, batch_size=self.batch_size, device=dev)
+        return TensorDict(out, batch_size=self.batch_size)
 
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -230,7 +231,8 @@ class G1LocomotionEnv(EnvBase):
         diverged = getattr(self.backend, "diverged", None)  # protocol addition; older backends lack it
         if diverged is not None:
             bad = bad | diverged
-        self._respawn(bad)
+        if self.device.type != "cpu" or bool(bad.any()):  # the check is free on CPU; on GPU stay sync-free
+            self._respawn(bad)
         self.nan_reset_count = self.nan_reset_count + bad.sum()
         s = self._read_state()
 
@@ -265,9 +267,10 @@ class G1LocomotionEnv(EnvBase):
             action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
             air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], undesired_count=s["undesired_count"],
             terminated=terminated), cfg.rewards)
-        weighted = {k: v * self.reward_weights[k] * self.dt for k, v in terms.items()}
-        weighted = {k: torch.where(bad, 0.0, v) for k, v in weighted.items()}
-        reward = torch.stack(list(weighted.values()), dim=-1).sum(-1, keepdim=True)
+        # (T, N) weighted terms, zero for envs that were respawned after diverging.
+        stacked = torch.stack([terms[k] for k in self.reward_weights]) * self._term_scale[:, None] * ~bad
+        weighted = dict(zip(self.reward_weights, stacked.unbind(0), strict=True))
+        reward = stacked.sum(0)[:, None]
 
         self.prev_action = action
         self.commands.update(s["yaw"], self.dt, self._gen)
@@ -275,7 +278,8 @@ class G1LocomotionEnv(EnvBase):
         out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None])
         out.update(reward=reward, done=(terminated | truncated)[:, None], terminated=terminated[:, None],
                    truncated=truncated[:, None])
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        # Every leaf is already on self.device: no device= here, which would re-cast each leaf.
+        return TensorDict(out, batch_size=self.batch_size)
 
     def _outputs(self, s, terms, touchdown, fell, nan) -> dict:
         out = self._observe(s)
