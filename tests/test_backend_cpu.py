@@ -79,6 +79,7 @@ def test_per_env_friction_and_torso_mass(model):
     np.testing.assert_allclose(m0.pair_friction[pairs, :2], 0.5)
     np.testing.assert_allclose(m1.pair_friction[pairs, :2], 1.1, rtol=1e-6)
     assert m0.body_mass[model.body(g1.TORSO_BODY).id] == pytest.approx(base_mass + 2.0)
+    assert m0.body_subtreemass[0] == pytest.approx(model.body_subtreemass[0] + 2.0)  # mj_setConst ran
     assert np.all(model.pair_friction[pairs, 0] == 1.0)  # host model untouched
     b.step(torch.zeros(n, 29))
     assert torch.isfinite(b.qpos).all()

@@ -175,16 +175,23 @@ class MujocoCpuBackend:
             return
         self._ensure_per_env_models()
         for m, fi in zip(self._models, f, strict=True):
-            m.pair_friction[self._terrain_pairs, :2] = fi
+            if m.pair_friction[self._terrain_pairs[0], 0] != fi:
+                m.pair_friction[self._terrain_pairs, :2] = fi
 
     def set_torso_mass(self, mass_kg: torch.Tensor) -> None:
-        """Mass (num_envs,) kg of the torso body (inertia unchanged)."""
+        """Mass (num_envs,) kg of the torso body (inertia unchanged).
+
+        Changed models get ``mj_setConst`` so mass-derived constants (subtree masses, inverse weights
+        that scale contact softness) follow, as ``mujoco_warp.set_const`` does in the Warp backend.
+        """
         mass = self._check_per_env("mass_kg", mass_kg)
         if not self._per_env_models and np.allclose(mass, self._base_torso_mass, rtol=1e-6, atol=0):
             return
         self._ensure_per_env_models()
         for m, mi in zip(self._models, mass, strict=True):
-            m.body_mass[self._torso_id] = mi
+            if m.body_mass[self._torso_id] != mi:
+                m.body_mass[self._torso_id] = mi
+                mujoco.mj_setConst(m, self._scratch)
 
     def close(self) -> None:
         """Shut the rollout thread pool down."""
