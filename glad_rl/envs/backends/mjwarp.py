@@ -181,6 +181,7 @@ class MujocoWarpBackend:
             # stream) ordered against torch's current stream with events: no host synchronisation.
             self._torch_stream = torch.cuda.Stream(self.device)
             self._stream = wp.stream_from_torch(self._torch_stream)
+        self._no_divergence = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._graphs: dict[str, object] = {}  # CUDA graphs by the name of the work they replay
         self._steps_since_check = 0
         self.overflow_count = 0
@@ -205,6 +206,12 @@ class MujocoWarpBackend:
     def sensordata(self) -> torch.Tensor:
         """(num_envs, nsensordata) float32 view; as in ``mj_step``, computed before the last integration."""
         return self._sensordata
+
+    @property
+    def diverged(self) -> torch.Tensor:
+        """(num_envs,) bool, all False: MuJoCo-Warp does not reset unstable worlds itself (C MuJoCo
+        does); their state turns non-finite, which the env detects from :attr:`qpos` / :attr:`qvel`."""
+        return self._no_divergence
 
     @property
     def naconmax(self) -> int:

@@ -1,0 +1,204 @@
+"""Env policy steps/s on the warp backend vs raw graph-captured ``mujoco_warp.step``, with a profile.
+
+``python benchmarks/env_gpu.py --num-envs 1024,4096,8192 --out results/``  (GPU, ~5 min incl. compile)
+``python benchmarks/env_gpu.py --device cpu --num-envs 4 --steps 5 --out /tmp/b``  (smoke test)
+
+For each env count: ``make_env(backend="warp", stage=2)`` (stage-2 curriculum terrain, full actor and
+critic observations, rewards, terminations, resets, randomisation) is stepped with
+``step_and_maybe_reset`` under a fixed seeded random action. In the same run, on the same compiled
+model and data (the env's own backend), the ``substeps`` physics steps of a policy step are captured
+in one CUDA graph and replayed alone: the physics ceiling. Also reported: the share of env time inside
+``backend.step`` (CUDA events around it), the top kernels / ops of a short ``torch.profiler`` trace,
+and the contact-buffer peaks (``peak_nacon`` of ``naconmax``, ``peak_nefc`` of ``njmax``), so
+``nconmax`` / ``njmax`` can be tuned. Medians of ``--repeats`` timed blocks. JSON to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import torch
+
+from glad_rl.envs import make_env
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _timed(fn, n: int, device: torch.device) -> float:
+    """Wall seconds of ``n`` calls of ``fn`` (device synchronised before and after)."""
+    _sync(device)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    _sync(device)
+    return time.perf_counter() - t0
+
+
+class _PhysicsTimer:
+    """Wraps ``backend.step`` and sums its device time (CUDA events; wall time on the CPU)."""
+
+    def __init__(self, backend, device: torch.device):
+        self.backend, self.device, self.inner = backend, device, backend.step
+        self.pairs: list = []
+        backend.step = self
+
+    def __call__(self, ctrl):
+        if self.device.type == "cuda":
+            start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+            start.record()
+            self.inner(ctrl)
+            end.record()
+            self.pairs.append((start, end))
+        else:
+            t0 = time.perf_counter()
+            self.inner(ctrl)
+            self.pairs.append(time.perf_counter() - t0)
+
+    def seconds(self) -> float:
+        _sync(self.device)
+        if self.device.type == "cuda":
+            return sum(s.elapsed_time(e) for s, e in self.pairs) / 1e3
+        return sum(self.pairs)
+
+    def restore(self) -> None:
+        self.backend.step = self.inner
+
+
+def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.device, profile_steps: int,
+          out: Path) -> dict:
+    import mujoco_warp as mjw
+    import warp as wp
+
+    t_build = time.perf_counter()
+    env = make_env(backend="warp", num_envs=num_envs, stage=2, device=str(device), seed=0)
+    backend = env.backend
+    gen = torch.Generator(device=device).manual_seed(0)
+    action = 0.3 * torch.randn(num_envs, env.action_spec.shape[-1], generator=gen, device=device)
+    td = env.reset()
+
+    def env_step():
+        nonlocal td
+        td["action"] = action
+        _, td = env.step_and_maybe_reset(td)
+
+    for _ in range(warmup):  # first calls compile kernels and capture the graphs
+        env_step()
+    _sync(device)
+    build_s = time.perf_counter() - t_build
+
+    env_s, physics_share = [], []
+    for _ in range(repeats):
+        timer = _PhysicsTimer(backend, device)
+        env_s.append(_timed(env_step, steps, device))
+        physics_share.append(timer.seconds() / env_s[-1])
+        timer.restore()
+
+    # Raw physics: the env's compiled model and data, ``substeps`` mujoco_warp.step in one graph.
+    m, d = backend._m, backend._d
+
+    def substeps():
+        for _ in range(backend.substeps):
+            mjw.step(m, d)
+
+    with wp.ScopedDevice(str(backend._wp_device)):
+        if device.type == "cuda":
+            with wp.ScopedCapture() as capture:
+                substeps()
+
+            def raw_step():
+                wp.capture_launch(capture.graph)
+        else:
+            raw_step = substeps
+        raw_step()
+        raw_s = [_timed(raw_step, steps, device) for _ in range(repeats)]
+
+    profile_rows = _profile(env_step, profile_steps, device, out / f"profile_{num_envs}.txt")
+    backend.check_overflow()
+    env_t, raw_t = statistics.median(env_s), statistics.median(raw_s)
+    return {
+        "num_envs": num_envs, "substeps": backend.substeps, "steps": steps, "repeats": repeats,
+        "env_policy_steps_per_s": num_envs * steps / env_t,
+        "raw_policy_steps_per_s": num_envs * steps / raw_t,
+        "raw_world_substeps_per_s": num_envs * steps * backend.substeps / raw_t,
+        "env_over_raw": raw_t / env_t,
+        "physics_share_of_env_time": statistics.median(physics_share),
+        "env_step_ms": 1e3 * env_t / steps, "raw_step_ms": 1e3 * raw_t / steps,
+        "build_and_warmup_s": build_s,
+        "nconmax": backend.nconmax, "njmax": backend.njmax, "naconmax": backend.naconmax,
+        "peak_nacon": backend.peak_nacon, "peak_nefc": backend.peak_nefc,
+        "overflow_count": backend.overflow_count, "solver_limit_count": backend.solver_limit_count,
+        "profile_top": profile_rows,
+    }
+
+
+def _profile(env_step, n: int, device: torch.device, path: Path) -> list[dict]:
+    """``torch.profiler`` over ``n`` env steps; the table goes to ``path``, the top 10 rows are returned."""
+    activities = [torch.profiler.ProfilerActivity.CPU]
+    if device.type == "cuda":
+        activities.append(torch.profiler.ProfilerActivity.CUDA)
+    with torch.profiler.profile(activities=activities) as prof:
+        for _ in range(n):
+            env_step()
+        _sync(device)
+    sort = "self_cuda_time_total" if device.type == "cuda" else "self_cpu_time_total"
+    averages = prof.key_averages()
+    path.write_text(averages.table(sort_by=sort, row_limit=40))
+    attr = "self_device_time_total" if device.type == "cuda" else "self_cpu_time_total"
+    rows = sorted(averages, key=lambda e: getattr(e, attr, 0.0), reverse=True)[:10]
+    return [{"name": e.key, "self_ms_per_step": getattr(e, attr, 0.0) / 1e3 / n, "calls": e.count}
+            for e in rows]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--num-envs", default="1024,4096,8192", help="comma-separated env counts")
+    p.add_argument("--steps", type=int, default=100, help="policy steps per timed block")
+    p.add_argument("--warmup", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--profile-steps", type=int, default=10)
+    p.add_argument("--device", default="cuda")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args()
+    counts = [int(v) for v in args.num_envs.split(",")]
+    if any(c < 1 for c in counts) or min(args.steps, args.warmup, args.repeats, args.profile_steps) < 1:
+        raise ValueError(f"env counts and step counts must be >= 1, got {args}")
+    device = torch.device(args.device)
+    args.out.mkdir(parents=True, exist_ok=True)
+
+    results = []
+    for n in counts:
+        results.append(bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, args.out))
+        r = results[-1]
+        print(f"[{n} envs] env {r['env_step_ms']:.2f} ms/step, raw {r['raw_step_ms']:.2f} ms/step, "
+              f"build+warmup {r['build_and_warmup_s']:.0f} s", flush=True)
+    card = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
+    meta = {"device": card, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d"),
+            "command": "python benchmarks/env_gpu.py " + " ".join(
+                f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items())}
+    (args.out / "env_gpu.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
+
+    print(f"\nwarp backend, stage-2 terrain, {card}")
+    head = (f"{'envs':>6} {'env steps/s':>12} {'raw steps/s':>12} {'env/raw':>8} {'physics %':>9} "
+            f"{'nacon/max':>11} {'nefc/max':>10} {'overflow':>8}")
+    print(head)
+    for r in results:
+        print(f"{r['num_envs']:>6} {r['env_policy_steps_per_s']:>12,.0f} "
+              f"{r['raw_policy_steps_per_s']:>12,.0f} "
+              f"{r['env_over_raw']:>8.2f} {100 * r['physics_share_of_env_time']:>8.0f}% "
+              f"{r['peak_nacon']:>5}/{r['naconmax']:<5} {r['peak_nefc']:>4}/{r['njmax']:<5} "
+              f"{r['overflow_count']:>8}")
+    print("\ntop ops per env step at", results[-1]["num_envs"], "envs (self time):")
+    for row in results[-1]["profile_top"]:
+        print(f"  {row['self_ms_per_step']:8.3f} ms  x{row['calls']:<6} {row['name'][:80]}")
+
+
+if __name__ == "__main__":
+    main()
