@@ -19,7 +19,6 @@ disk after), so one model and one backend pair is shared by the whole module.
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 import torch
@@ -173,19 +172,6 @@ def test_friction_parity_and_effect(backends):
     assert (x.diff() > 0).all() and x[3] - x[0] > 100 * QPOS_TOL, f"no friction effect: x {x.tolist()}"
 
 
-def _refresh_cpu_mass_constants(cpu: MujocoCpuBackend) -> None:
-    """mj_setConst on the CPU backend's per-env models, as the warp backend's set_const does.
-
-    Workaround until ``MujocoCpuBackend.set_torso_mass`` does it itself (requested in
-    docs/_parts/warp_requests.md): without it body_subtreemass and the inverse weights that scale
-    the contact softness stay at the nominal mass (measured: 4e-5 m qpos difference after 10 steps,
-    8e-7 with it).
-    """
-    if getattr(cpu, "_per_env_models", False):
-        for model in cpu._models:
-            mujoco.mj_setConst(model, mujoco.MjData(model))
-
-
 def test_torso_mass_parity_and_effect(backends):
     warp, cpu = backends
     gen = _reset_both(backends, seed=4)
@@ -196,7 +182,6 @@ def test_torso_mass_parity_and_effect(backends):
     for b in backends:
         b.set_torso_mass(mass)
         b.set_state(torch.ones(N, dtype=torch.bool), qpos, qvel)
-    _refresh_cpu_mass_constants(cpu)
     for _ in range(10):
         ctrl = _random_ctrl(gen)[:1].repeat(N, 1)
         for b in backends:
