@@ -219,3 +219,56 @@ def test_bad_input_raises():
     td["action"] = torch.full((2, 29), float("nan"))
     with pytest.raises(ValueError, match="NaN"):
         env.step(td)
+
+
+def test_stage2_randomisation_is_on_and_perception_is_noisy():
+    env = make_env(num_envs=3, stage=2, terrain="flat", seed=0, push_interval_s=0.02)
+    td = env.reset()
+    r = env.randomizer
+    lo, hi = env.cfg.randomization.friction_range
+    assert torch.all((r.friction >= lo) & (r.friction <= hi)) and len(set(r.friction.tolist())) == 3
+    assert len({id(m) for m in env.backend._models}) == 3  # per-env models
+    assert not torch.equal(td["proprio"], td["critic_proprio"][:, 3:])  # actor noisy, critic clean
+    assert not torch.equal(td["height_map"][..., 2], td["critic_height_map"][..., 2])
+    assert torch.equal(td["height_map"][..., :2], td["critic_height_map"][..., :2])  # nominal xy
+    td["action"] = torch.zeros(3, 29)
+    qvel_before = env.backend.qvel[:, :2].clone()
+    env.step(td)
+    assert not torch.allclose(env.backend.qvel[:, :2], qvel_before, atol=0.05)  # pushed
+
+
+def test_stage1_perception_is_perfect():
+    env = make_env(num_envs=2, stage=1, terrain="flat", seed=0)
+    td = env.reset()
+    assert torch.equal(td["proprio"], td["critic_proprio"][:, 3:])
+    assert torch.equal(td["height_map"], td["critic_height_map"])
+
+
+def test_leaving_the_terrain_terminates():
+    grid = HeightGrid(np.zeros((61, 61)), 0.05, origin=(-1.5, -1.5))  # 3 m x 3 m, 1 m margin
+    env = make_env(num_envs=2, terrain=grid, seed=0, pd_natural_freq_hz=30.0)
+    td = env.reset()
+    qpos = env.backend.qpos.clone()
+    qpos[0, 0] = 0.8  # 0.7 m from the edge
+    env.backend.set_state(torch.tensor([True, False]), qpos, env.backend.qvel)
+    td["action"] = torch.zeros(2, 29)
+    out = env.step(td)["next"]
+    assert out["terminated"][:, 0].tolist() == [True, False]
+    assert not out["fell"].any()
+
+
+def test_heading_controller_and_resampling():
+    env = make_env(num_envs=4, terrain="flat", seed=0, resample_s=0.1)
+    td = env.reset()
+    cmd = env.commands
+    assert torch.all((cmd.command[:, 0] >= 0) & (cmd.command[:, 0] <= 1.5))
+    assert torch.all(cmd.command[:, 1] == 0)
+    first = cmd.command[:, 0].clone()
+    for _ in range(6):  # 0.12 s > resample_s
+        td["action"] = torch.zeros(4, 29)
+        td = env.step(td)["next"]
+    assert not torch.equal(cmd.command[:, 0], first)
+    q = env.backend.qpos[:, 3:7]
+    yaw = torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
+    err = torch.remainder(cmd.heading - yaw + math.pi, 2 * math.pi) - math.pi
+    assert torch.allclose(cmd.command[:, 2], (0.5 * err).clamp(-1, 1), atol=1e-5)

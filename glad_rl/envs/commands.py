@@ -29,6 +29,8 @@ class VelocityCommand:
         self.heading = torch.zeros(num_envs, device=device)
         self.time_left = torch.zeros(num_envs, device=device)
         self.lane_heading = torch.full((num_envs,), float("nan"), device=device)  # nan: free heading
+        fixed = cfg.fixed_command
+        self._fixed = None if fixed is None else torch.tensor(fixed, dtype=torch.float32, device=device)
 
     def resample(self, mask: torch.Tensor, gen: torch.Generator) -> None:
         """New commands where ``mask`` (N,) is set (branch-free: draws for all envs, keeps the masked)."""
@@ -37,9 +39,8 @@ class VelocityCommand:
         vx = lo + (hi - lo) * torch.rand(n, device=dev, generator=gen)
         h_lo, h_hi = self.cfg.heading_range
         heading = h_lo + (h_hi - h_lo) * torch.rand(n, device=dev, generator=gen)
-        if self.cfg.fixed_command is not None:
-            fixed = torch.tensor(self.cfg.fixed_command, device=dev, dtype=self.command.dtype)
-            self.command = torch.where(mask[:, None], fixed.expand(n, 3), self.command)
+        if self._fixed is not None:
+            self.command = torch.where(mask[:, None], self._fixed.expand(n, 3), self.command)
         else:
             self.command[:, 0] = torch.where(mask, vx, self.command[:, 0])
             self.command[:, 1] = torch.where(mask, 0.0, self.command[:, 1])
@@ -51,7 +52,7 @@ class VelocityCommand:
         """Advance by ``dt`` s: resample expired commands and recompute the heading-controlled yaw rate."""
         self.time_left = self.time_left - dt
         self.resample(self.time_left <= 0.0, gen)
-        if self.cfg.fixed_command is None:
+        if self._fixed is None:
             err = wrap_to_pi(self.heading - base_yaw)
             lim = self.cfg.yaw_rate_limit
             self.command[:, 2] = (self.cfg.heading_stiffness * err).clamp(-lim, lim)
