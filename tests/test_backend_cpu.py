@@ -113,3 +113,17 @@ def test_diverged_flags_mujoco_auto_reset(model):
     assert torch.isfinite(b.qpos).all()  # MuJoCo reset the bad world itself
     b.step(torch.zeros(n, 29))
     assert not b.diverged.any()
+
+
+def test_results_do_not_depend_on_thread_count(model):
+    n = 5
+    outs = []
+    for nthread in (1, 2):
+        b = make_backend("cpu", model, n, 3, nthread=nthread)
+        b.set_state(torch.ones(n, dtype=torch.bool), _stand(n, model.nq), torch.zeros(n, model.nv))
+        gen = torch.Generator().manual_seed(0)
+        stand = torch.tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+        for _ in range(3):
+            b.step(stand + 0.2 * torch.randn(n, 29, generator=gen))
+        outs.append((b.qpos.clone(), b.sensordata.clone()))
+    assert torch.equal(outs[0][0], outs[1][0]) and torch.equal(outs[0][1], outs[1][1])
