@@ -272,3 +272,12 @@ def test_heading_controller_and_resampling():
     yaw = torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
     err = torch.remainder(cmd.heading - yaw + math.pi, 2 * math.pi) - math.pi
     assert torch.allclose(cmd.command[:, 2], (0.5 * err).clamp(-1, 1), atol=1e-5)
+
+
+def test_close_releases_the_backend():
+    env = make_env(num_envs=2, terrain="flat")
+    env.reset()
+    env.close()
+    env.close()  # idempotent
+    with pytest.raises(RuntimeError, match="shutdown"):
+        env.backend.step(torch.zeros(2, 29))

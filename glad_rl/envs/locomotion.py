@@ -128,6 +128,12 @@ class G1LocomotionEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._gen.manual_seed(0 if seed is None else int(seed))
 
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        """Release the backend's resources (e.g. the CPU rollout thread pool)."""
+        if hasattr(self.backend, "close"):  # EnvBase starts with is_closed=True, so no guard on it
+            self.backend.close()
+        super().close(raise_if_closed=raise_if_closed)
+
     # -- physics state -> quantities ---------------------------------------------------------------------
     def _read_state(self) -> dict[str, torch.Tensor]:
         qpos, qvel, sens = self.backend.qpos, self.backend.qvel, self.backend.sensordata
