@@ -98,3 +98,22 @@ def test_recipe_flags_build_typed_config():
     assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
+
+
+def test_plot_training_overlays_runs(tmp_path):
+    path = Path(__file__).resolve().parents[1] / "recipes" / "plot_training.py"
+    spec = importlib.util.spec_from_file_location("plot_training_recipe", path)
+    plot = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(plot)
+    for run, offset in (("glad", 0.0), ("ame", -1.0)):
+        scalars = tmp_path / run / "logs" / "scalars"
+        scalars.mkdir(parents=True)
+        for name in plot.DEFAULT_METRICS:
+            # iteration 2 logged twice (a resume): the last value wins; NaN rows are skipped
+            (scalars / f"{name}.csv").write_text(f"1,{offset}\n2,nan\n2,{offset + 1}\n3,{offset + 2}\n")
+    steps, values = plot.read_scalar(tmp_path / "glad", "episode_return")
+    assert steps == [1, 2, 3] and values == [0.0, 1.0, 2.0]
+    out = plot.main([str(tmp_path / "glad"), str(tmp_path / "ame"), "--out", str(tmp_path / "c.png")])
+    assert out.stat().st_size > 0
+    with pytest.raises(FileNotFoundError, match="CSV-logged run"):
+        plot.read_scalar(tmp_path / "missing", "episode_return")

@@ -43,8 +43,8 @@ class PPOConfig:
         for name in ("clip_epsilon", "lr", "lr_min", "lr_max", "desired_kl", "max_grad_norm"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
-        if not 0 < self.gamma <= 1 or not 0 <= self.lmbda <= 1:
-            raise ValueError(f"need 0 < gamma <= 1, 0 <= lmbda <= 1: gamma={self.gamma}, lmbda={self.lmbda}")
+        if not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
+            raise ValueError(f"need 0 <= gamma <= 1, 0 <= lmbda <= 1: gamma={self.gamma}, lmbda={self.lmbda}")
         if self.lr_min > self.lr_max:
             raise ValueError(f"lr_min={self.lr_min} > lr_max={self.lr_max}")
 

@@ -1,0 +1,71 @@
+"""Training curves from run directories (the CSV logs of recipes/ppo_glad.py), several runs overlaid.
+
+    python recipes/plot_training.py runs/glad runs/ame runs/ame_gc --out curves.png
+
+One panel per metric (default: mean episode return, mean terrain level, env steps per second,
+episode length) against the PPO iteration; each run is one line labelled by its directory name
+(paper Fig. 6 compares encoders this way). A resumed run that logged an iteration twice keeps the
+last value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+DEFAULT_METRICS = ("episode_return", "terrain_level", "env_steps_per_s", "episode_length")
+
+
+def read_scalar(run_dir: Path, name: str) -> tuple[list[int], list[float]]:
+    """(iterations, values) of ``<run_dir>/logs/scalars/<name>.csv``; NaN rows (nothing finished) dropped."""
+    path = Path(run_dir) / "logs" / "scalars" / f"{name}.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{str(path)!r} not found: is {str(run_dir)!r} a CSV-logged run directory?")
+    by_step: dict[int, float] = {}
+    with path.open() as f:
+        for row in csv.reader(f):
+            if len(row) == 2:
+                by_step[int(float(row[0]))] = float(row[1])
+    steps = sorted(s for s, v in by_step.items() if math.isfinite(v))
+    return steps, [by_step[s] for s in steps]
+
+
+def plot_runs(run_dirs: list[Path], out: Path, metrics=DEFAULT_METRICS) -> Path:
+    if not run_dirs:
+        raise ValueError("give at least one run directory")
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+    for ax, name in zip(axes[0], metrics, strict=True):
+        for run in run_dirs:
+            steps, values = read_scalar(run, name)
+            ax.plot(steps, values, label=Path(run).name)
+        ax.set_xlabel("PPO iteration")
+        ax.set_title(name.replace("_", " "))
+        ax.grid(alpha=0.3)
+    axes[0][0].legend()
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def main(argv: list[str] | None = None) -> Path:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("runs", nargs="+", type=Path, help="run directories (--out of ppo_glad.py)")
+    p.add_argument("--out", type=Path, required=True, help="PNG file to write")
+    p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated scalar names")
+    args = p.parse_args(argv)
+    out = plot_runs(args.runs, args.out, tuple(args.metrics.split(",")))
+    print(f"wrote {out}")
+    return out
+
+
+if __name__ == "__main__":
+    main()
