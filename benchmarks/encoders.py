@@ -107,20 +107,31 @@ def bench_one(name, batch, variant, device, warmup, repeats):
     }
 
 
-def rollout_pass(name, rows, device):
-    """One no-grad critic pass over ``rows`` samples; returns ms (the check is that it runs)."""
+def rollout_pass(name, rows, device, chunk_rows=None):
+    """One no-grad critic pass over ``rows`` samples in chunks of ``chunk_rows`` (None: one pass).
+
+    Returns ms; raises if the values are malformed. (The check is that it runs: no kernel row limit.)"""
     _, critic = _build(name, device)
     gen = torch.Generator(device=device).manual_seed(0)
     hmap = torch.randn(rows, 33, 21, 3, device=device, generator=gen)
     proprio = torch.randn(rows, 99, device=device, generator=gen)
+    step = chunk_rows or rows
     _sync(device)
     start = time.perf_counter()
     with torch.no_grad():
-        value = critic.module(hmap, proprio)
+        value = torch.cat(
+            [critic.module(hmap[i : i + step], proprio[i : i + step]) for i in range(0, rows, step)]
+        )
     _sync(device)
     if value.shape != (rows, 1) or not torch.isfinite(value).all():
         raise RuntimeError(f"{name}: bad value output {tuple(value.shape)}")
     return (time.perf_counter() - start) * 1e3
+
+
+def _out_of_memory(device):
+    """Release cached blocks after an OOM so the next measurement starts clean."""
+    if device.type == "cuda":
+        torch.cuda.empty_cache()
 
 
 def main() -> None:
@@ -134,9 +145,12 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=30)
     parser.add_argument("--rollout-batch", type=int, default=None, help="0 to skip; default 98304 on CUDA")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
     device = torch.device(args.device)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ValueError("--device cuda requested but CUDA is not available")
     variants = (args.variants or ("fp32,bf16_cl" if device.type == "cuda" else "fp32")).split(",")
@@ -155,10 +169,16 @@ def main() -> None:
     for variant in variants:
         for batch in args.batches:
             for name in args.encoders:
-                row = bench_one(name, batch, variant, device, args.warmup, args.repeats)
+                try:
+                    row = bench_one(name, batch, variant, device, args.warmup, args.repeats)
+                except torch.OutOfMemoryError:
+                    _out_of_memory(device)
+                    row = {"encoder": name, "batch": batch, "variant": variant, "oom": True}
+                    row.update(train_step_ms=float("nan"), inference_ms=float("nan"))
                 results.append(row)
                 print(
-                    f"{name:<16}{variant:<18}{batch:>7}{row['train_step_ms']:>11.2f}{row['inference_ms']:>11.2f}"
+                    f"{name:<18}{variant:<18}{batch:>7}{row['train_step_ms']:>11.2f}{row['inference_ms']:>11.2f}"
+                    + ("  (out of memory)" if row.get("oom") else "")
                 )
     ratios = []
     for variant in variants:
@@ -173,8 +193,16 @@ def main() -> None:
     rollout = {}
     if rollout_rows:
         for name in args.encoders:
-            rollout[name] = rollout_pass(name, rollout_rows, device)
-            print(f"critic pass over {rollout_rows} rows, {name}: {rollout[name]:.1f} ms (fp32, ran)")
+            for chunk in (None, 16384):
+                try:
+                    ms = rollout_pass(name, rollout_rows, device, chunk)
+                except torch.OutOfMemoryError:
+                    _out_of_memory(device)
+                    print(f"critic pass over {rollout_rows} rows, {name}, chunk {chunk}: out of memory")
+                    continue
+                rollout[name] = {"ms": ms, "chunk_rows": chunk}
+                print(f"critic pass over {rollout_rows} rows, {name}, chunk {chunk}: {ms:.1f} ms (fp32)")
+                break
     args.out.mkdir(parents=True, exist_ok=True)
     meta = {
         "device": torch.cuda.get_device_name(device)
