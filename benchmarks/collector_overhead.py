@@ -45,6 +45,7 @@ def main() -> None:
     p.add_argument("--terrain", default=None, help="None: stage-1 curriculum layout; or flat")
     p.add_argument("--steps-per-env", type=int, default=24)
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--rounds", type=int, default=3, help="alternating rounds; the best of each is kept")
     p.add_argument("--out", type=Path, default=Path("bench_out"))
     args = p.parse_args()
     torch.manual_seed(0)
@@ -54,11 +55,14 @@ def main() -> None:
     actor, _ = make_actor_critic("glad", device=dev)
 
     lean = RolloutCollector(env, actor, T)
-    lean_s = timed(lean.rollout, dev, args.repeats) / T
-
     collector = make_torchrl_collector(env, actor, T)
     it = iter(collector)
-    torchrl_s = timed(lambda: next(it), dev, args.repeats) / T
+    # Alternate the two (both step the same env) and keep each one's best round: the 2-core CI box is
+    # shared, so the minimum is the least disturbed number.
+    lean_s = torchrl_s = float("inf")
+    for _ in range(args.rounds):
+        lean_s = min(lean_s, timed(lean.rollout, dev, args.repeats) / T)
+        torchrl_s = min(torchrl_s, timed(lambda: next(it), dev, args.repeats) / T)
     collector.shutdown()
 
     root = env.reset()

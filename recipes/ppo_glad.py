@@ -19,6 +19,7 @@ import argparse
 import dataclasses
 import sys
 
+from glad_rl.collectors import COLLECTORS
 from glad_rl.modules import ENCODERS
 from glad_rl.training import (
     BACKEND_NAMES,
@@ -59,6 +60,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         flag = "--" + name.replace("_", "-")
         if typ in (bool, "bool"):
             ppo.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"), metavar="BOOL")
+        elif name == "collector":
+            ppo.add_argument(flag, choices=COLLECTORS)
         else:
             ppo.add_argument(flag, type=float if typ in (float, "float") else int)
     return p.parse_args(argv)

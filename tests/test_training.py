@@ -183,3 +183,16 @@ def test_return_improves_on_flat_ground(tmp_path):
     first, last = sum(rewards[:5]) / 5, sum(rewards[-5:]) / 5
     assert last > first + 0.03 * abs(first), rewards
     assert entropy[-1] < entropy[0], entropy
+
+
+@pytest.mark.slow
+def test_lean_and_torchrl_collectors_train_identically(tmp_path):
+    # AME (no Gumbel draws: torchrl's Collector runs the policy once when built, see test_collector.py).
+    logs = {}
+    for collector in ("torchrl", "lean"):
+        ppo = PPOConfig(steps_per_env=4, epochs=2, minibatches=2, collector=collector)
+        trainer = build_trainer(tiny_cfg(tmp_path / collector, encoder="ame", ppo=ppo))
+        log = logs[collector] = []
+        trainer.train(progress=False, on_iteration=lambda i, m, log=log: log.append(
+            (m["reward_per_step"], m["kl"], m["loss_critic"])))
+    assert logs["torchrl"] == logs["lean"]

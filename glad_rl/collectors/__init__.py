@@ -1,5 +1,7 @@
 """Rollout collection for batched on-device envs."""
 
-from glad_rl.collectors.rollout import RolloutCollector, make_torchrl_collector
+from glad_rl.collectors.rollout import RolloutCollector, TorchRLRollouts, make_torchrl_collector
 
-__all__ = ["RolloutCollector", "make_torchrl_collector"]
+COLLECTORS = ("torchrl", "lean")
+
+__all__ = ["COLLECTORS", "RolloutCollector", "TorchRLRollouts", "make_torchrl_collector"]

@@ -1,13 +1,15 @@
-"""On-device rollout collection for batched envs.
+"""On-device rollout collection for batched envs, behind one small interface (``rollout()``, ``reset()``).
 
-:class:`RolloutCollector` is the lean loop the trainer uses: ``env.step_and_maybe_reset`` in
-a Python loop over ``steps_per_env`` steps, writing each step into one preallocated
-``(num_envs, steps_per_env)`` TensorDict on the env's device — no host round-trip, no
-per-step allocation of the whole batch, episodes carry on across calls. It is what
-``torchrl.collectors.Collector`` does for one env, minus its generality (policy/env device
-casting, trajectory bookkeeping, split_trajs, weight sync), which measured as overhead; see
-``docs/_parts/arch_training.md`` and ``benchmarks/collector_overhead.py`` for the comparison
-and :func:`make_torchrl_collector` for the library path it was measured against.
+- :class:`TorchRLRollouts`: torchrl's own ``Collector`` (one batch = one rollout), the trainer's
+  default — measured on the CPU it costs *less* per step than the hand-written loop (see
+  ``docs/_parts/bench_training.md``), and the issue's H100 numbers (1.5-2.2 ms per step against a
+  ~16 ms physics step at 4096 envs) do not make its overhead dominant either.
+- :class:`RolloutCollector`: the lean alternative, ``env.step_and_maybe_reset`` in a loop writing
+  into one preallocated ``(num_envs, T)`` TensorDict; it can drop keys PPO does not need
+  (``("next", "height_map")``: a quarter of the rollout memory at 4096 x 24). Selected with
+  ``PPOConfig.collector = "lean"``; bit-identical data (tested).
+
+Both keep everything on the env's device with no host round-trip per step.
 """
 
 from __future__ import annotations
@@ -69,6 +71,26 @@ class RolloutCollector:
     def root(self) -> TensorDictBase | None:
         """The observation the next rollout starts from (None before the first reset)."""
         return self._root
+
+
+class TorchRLRollouts:
+    """torchrl's ``Collector`` as ``rollout()`` / ``reset()``: one ``(num_envs, T)`` batch per call."""
+
+    def __init__(self, env: EnvBase, policy: TensorDictModuleBase, steps_per_env: int):
+        if steps_per_env < 1:
+            raise ValueError(f"steps_per_env must be >= 1, got {steps_per_env}")
+        self.collector = make_torchrl_collector(env, policy, steps_per_env)
+        self._iter = iter(self.collector)
+
+    def reset(self) -> None:
+        """Reset every env; the next :meth:`rollout` starts fresh episodes."""
+        self.collector.reset()
+
+    def rollout(self) -> TensorDictBase:
+        return next(self._iter)
+
+    def shutdown(self) -> None:
+        self.collector.shutdown()
 
 
 def make_torchrl_collector(env: EnvBase, policy: TensorDictModuleBase, steps_per_env: int,

@@ -35,6 +35,7 @@ class PPOConfig:
     value_coeff: float = 1.0  # legged_gym value_loss_coef
     clip_value: bool = True  # legged_gym use_clipped_value_loss
     normalize_advantage: bool = True  # rsl_rl normalises advantages over the whole rollout
+    collector: str = "torchrl"  # torchrl's Collector, or "lean" (glad_rl.collectors.RolloutCollector)
 
     def validate(self) -> None:
         for name in ("steps_per_env", "epochs", "minibatches"):
@@ -45,6 +46,8 @@ class PPOConfig:
                 raise ValueError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
         if not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
             raise ValueError(f"need 0 <= gamma <= 1, 0 <= lmbda <= 1: gamma={self.gamma}, lmbda={self.lmbda}")
+        if self.collector not in ("torchrl", "lean"):
+            raise ValueError(f"unknown collector {self.collector!r}; choose torchrl or lean")
         if self.lr_min > self.lr_max:
             raise ValueError(f"lr_min={self.lr_min} > lr_max={self.lr_max}")
 

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from glad_rl.collectors import RolloutCollector
+from glad_rl.collectors import RolloutCollector, TorchRLRollouts
 from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
@@ -92,8 +92,11 @@ class PPOTrainer:
         # GAE needs the next step's critic inputs only: drop the next step's actor observations.
         obs_keys = env.observation_spec.keys(True)
         actor_obs = [k for k in [a_raw, *actor.in_keys] if k in obs_keys and k not in critic.in_keys]
-        self.collector = RolloutCollector(env, self.policy, p.steps_per_env,
-                                          exclude_keys=[("next", k) for k in dict.fromkeys(actor_obs)])
+        if p.collector == "lean":
+            self.collector = RolloutCollector(env, self.policy, p.steps_per_env,
+                                              exclude_keys=[("next", k) for k in dict.fromkeys(actor_obs)])
+        else:
+            self.collector = TorchRLRollouts(env, self.policy, p.steps_per_env)
         self.minibatch_rng = torch.Generator(device=self.device)
         self.minibatch_rng.manual_seed(cfg.seed + 1)
         self.np_rng = np.random.default_rng(cfg.seed)
@@ -133,8 +136,8 @@ class PPOTrainer:
                 kl = gaussian_kl(mb.get(self._dist_keys["loc"]), mb.get(self._dist_keys["scale"]),
                                  self.loss.last_dist).detach()
                 if not bool(torch.isfinite(total)):  # one sync per minibatch, shared with the KL below
-                    raise NonFiniteError(f"non-finite loss at iteration {self.iteration}: "
-                                         f"{ {k: float(v) for k, v in out.items() if k.startswith('loss')} }")
+                    losses = {k: float(v.detach()) for k, v in out.items() if k.startswith("loss")}
+                    raise NonFiniteError(f"non-finite loss at iteration {self.iteration}: {losses}")
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
                 torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], p.max_grad_norm)
