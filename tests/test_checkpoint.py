@@ -38,7 +38,7 @@ def test_checkpoint_loads_with_weights_only(trained):
     assert state["config"]["ppo"]["steps_per_env"] == 4
     for key in ("actor", "critic", "actor_norm", "critic_norm", "optimizer", "rng"):
         assert state[key], key
-    assert {"torch", "minibatch", "numpy", "generators"} <= set(state["rng"])
+    assert {"torch", "minibatch", "generators"} <= set(state["rng"])
     assert "env" in state["rng"]["generators"]
 
 

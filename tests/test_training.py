@@ -51,7 +51,7 @@ def assert_same_state(a, b, name):
 @pytest.mark.slow
 def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
-    status = load_recipe().main(["--no-progress"])  # the no-flag default (progress bar off for the log)
+    status = load_recipe().main([])  # exactly the no-flag default
     assert status == "done"
     assert "Small CPU demo" in capsys.readouterr().out
     run = tmp_path / "runs" / "demo"

@@ -14,7 +14,6 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase, TensorDictSequential
@@ -99,7 +98,6 @@ class PPOTrainer:
             self.collector = TorchRLRollouts(env, self.policy, p.steps_per_env)
         self.minibatch_rng = torch.Generator(device=self.device)
         self.minibatch_rng.manual_seed(cfg.seed + 1)
-        self.np_rng = np.random.default_rng(cfg.seed)
         self.generators = dict(generators or {})
         self.bn_map_key = bn_map_key
         self.episodes = EpisodeTracker(env.batch_size[0], self.device)
@@ -246,7 +244,6 @@ class PPOTrainer:
         opt = self.optimizer.state_dict()
         opt_state = {i: cpu(s) for i, s in opt["state"].items()}
         rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
-               "numpy": self.np_rng.bit_generator.state,
                "generators": {k: g.get_state() for k, g in self.generators.items()}}
         if torch.cuda.is_available():
             rng["torch_cuda"] = torch.cuda.get_rng_state_all()
@@ -288,7 +285,6 @@ class PPOTrainer:
         if "torch_cuda" in rng and torch.cuda.is_available():
             torch.cuda.set_rng_state_all(rng["torch_cuda"])
         self.minibatch_rng.set_state(rng["minibatch"])
-        self.np_rng.bit_generator.state = rng["numpy"]
         for k, g in self.generators.items():
             if k not in rng["generators"]:
                 raise ValueError(f"checkpoint {path!r} has no state for generator {k!r}")
