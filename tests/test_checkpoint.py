@@ -80,3 +80,21 @@ def test_load_policy_reproduces_trained_actor(trained):
     torch.testing.assert_close(got, want)
     assert torch.equal(got, again)  # eval: deterministic, and the normaliser does not move
     assert torch.equal(policy.module[0].stats[0].count, trainer.actor_norm.stats[0].count)
+
+
+def test_recipe_resume_takes_the_checkpoint_config(trained):
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location(
+        "ppo_glad_recipe", Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py")
+    recipe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(recipe)
+    _, path = trained
+    cfg, demo = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7"]))
+    assert not demo and cfg.resume == str(path) and cfg.iterations == 7
+    assert cfg.num_envs == 2 and cfg.ppo.steps_per_env == 4 and cfg.terrain == "flat"
+    with pytest.raises(ValueError, match="--num-envs 8 conflicts"):
+        recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--num-envs", "8"]))
+    with pytest.raises(ValueError, match="'ame'"):
+        recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--encoder", "ame"]))

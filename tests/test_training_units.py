@@ -117,3 +117,16 @@ def test_plot_training_overlays_runs(tmp_path):
     assert out.stat().st_size > 0
     with pytest.raises(FileNotFoundError, match="CSV-logged run"):
         plot.read_scalar(tmp_path / "missing", "episode_return")
+
+
+def test_loggers_write_where_documented(tmp_path):
+    from torchrl.record.loggers import CSVLogger, TensorboardLogger
+
+    from glad_rl.training import make_logger
+
+    csv_logger = make_logger(TrainConfig(out=str(tmp_path / "a"), logger="csv"))
+    assert isinstance(csv_logger, CSVLogger)
+    csv_logger.log_scalar("episode_return", 1.5, step=3)
+    assert (tmp_path / "a" / "logs" / "scalars" / "episode_return.csv").read_text() == "3,1.5\n"
+    tb_logger = make_logger(TrainConfig(out=str(tmp_path / "b"), logger="tensorboard"))
+    assert isinstance(tb_logger, TensorboardLogger)
