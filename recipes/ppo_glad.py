@@ -46,7 +46,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", type=str)
     p.add_argument("--num-envs", type=int)
     p.add_argument("--stage", type=int, choices=(1, 2))
-    p.add_argument("--terrain", type=str, help="flat, a..d (test course); omit: curriculum")
+    p.add_argument("--terrain", type=str, help="curriculum (the stage's layout), flat, or a..d (test course)")
     p.add_argument("--iterations", type=int, help="total PPO iterations of the run")
     p.add_argument("--seed", type=int)
     p.add_argument("--out", type=str, help="run directory (logs, checkpoints)")
@@ -71,6 +71,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     """The run's config and whether it is the small demo."""
     given = {k: v for k, v in vars(args).items() if v is not None and k not in ("paper_scale", "no_progress")}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
+    if given.get("terrain") == "curriculum":
+        given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
     if args.resume is not None:
         cfg = TrainConfig.from_dict(load_checkpoint(args.resume, encoder=args.encoder)["config"])
         for k, v in {**given, **ppo_given}.items():

@@ -96,6 +96,8 @@ def test_recipe_flags_build_typed_config():
     assert cfg.terrain is None and cfg.backend == "warp" and cfg.encoder == "ame_gc"
     assert cfg.ppo.epochs == 3 and cfg.ppo.lr == 5e-4 and cfg.ppo.clip_value is False
     assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--stage", "2", "--terrain", "curriculum"]))
+    assert cfg.stage == 2 and cfg.terrain is None and cfg.num_envs == 4
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
 
