@@ -13,6 +13,7 @@ from glad_rl.modules import (
     OneQueryAttention,
     make_encoder,
     replay_gumbel_noise,
+    straight_through_topk,
 )
 
 P = 96
@@ -264,3 +265,20 @@ def test_ame_gc_global_feature_is_max_pooled_mlp():
     out = enc(hmap, proprio)
     feats, _ = enc._local_features(hmap, proprio)
     torch.testing.assert_close(out[:, 64:], enc.global_mlp(feats).amax(1))
+
+
+def test_straight_through_weights_are_exactly_one_with_softmax_gradient():
+    gen = torch.Generator().manual_seed(4)
+    scores = torch.randn(3, 187, generator=gen, requires_grad=True)
+    noise = torch.randn(3, 187, generator=gen)
+    indices, weights = straight_through_topk(scores, 32, noise)
+    assert torch.equal(weights, torch.ones(3, 32))
+    weights.sum().backward()
+    # d/ds_i sum_{j kept} p_j = p_i (1[i kept] - P_kept) with p = softmax(s + g)
+    p = torch.softmax(scores.detach() + noise, -1)
+    kept = torch.zeros(3, 187).scatter_(-1, indices, 1.0)
+    expected = p * (kept - (p * kept).sum(-1, keepdim=True))
+    torch.testing.assert_close(scores.grad, expected, atol=1e-7, rtol=1e-5)
+    with torch.no_grad():
+        same, none = straight_through_topk(scores, 32, noise)
+    assert torch.equal(same, indices) and none is None

@@ -78,10 +78,13 @@ def straight_through_topk(
     Returns:
         indices ``(B, K)`` of the kept features (descending perturbed score) and weights ``(B, K)`` whose
         value is exactly 1 but whose gradient is that of ``softmax((s + g) / tau)`` at the kept entries,
-        so the saliency layer learns through the discrete choice.
+        so the saliency layer learns through the discrete choice; None when no gradient is recorded
+        (multiplying by exactly 1 would change nothing, so rollouts skip it bit-for-bit).
     """
     perturbed = scores if noise is None else scores + noise.to(scores.dtype)
     indices = perturbed.topk(k, dim=-1, sorted=True).indices
+    if not (torch.is_grad_enabled() and scores.requires_grad):
+        return indices, None  # the weights are exactly 1 and would carry no gradient
     soft = torch.softmax(perturbed.float() / tau, dim=-1).gather(-1, indices)
-    weights = 1.0 + soft - soft.detach()
+    weights = (soft - soft.detach()) + 1.0  # this order makes the forward value exactly 1.0
     return indices, weights.to(scores.dtype)

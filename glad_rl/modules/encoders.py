@@ -237,7 +237,8 @@ class GLADEncoder(TerrainEncoder):
             scores = logits[..., -1]
             indices, st_weights = straight_through_topk(scores, self.k, noise, self.tau)
             kept = feats.gather(1, indices.unsqueeze(-1).expand(-1, -1, feats.shape[-1]))
-            kept = kept * st_weights.unsqueeze(-1)
+            if st_weights is not None:
+                kept = kept * st_weights.unsqueeze(-1)
             query_in = self.proprio_proj(proprio)
             if self.global_branch:
                 query_in = torch.cat([context, query_in], dim=-1)
