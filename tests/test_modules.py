@@ -225,12 +225,20 @@ def test_one_query_attention_matches_nn_multihead_attention():
 def test_feature_cnn_grid_alignment_and_positions():
     cnn = FeatureCNN()
     assert cnn.grid_shape == (17, 11) and cnn.feature_xy.shape == (187, 2)
-    torch.testing.assert_close(cnn.feature_xy[0], torch.tensor([-0.8, -0.5]))
-    torch.testing.assert_close(cnn.feature_xy[-1], torch.tensor([0.8, 0.5]))
-    xs = torch.linspace(-0.8, 0.8, 33)
+    torch.testing.assert_close(cnn.feature_xy[0], torch.tensor([-0.6, -0.5]))
+    torch.testing.assert_close(cnn.feature_xy[-1], torch.tensor([1.0, 0.5]))
+    xs = torch.linspace(-0.6, 1.0, 33)
     ys = torch.linspace(-0.5, 0.5, 21)
     grid = torch.stack([*torch.meshgrid(xs, ys, indexing="ij"), torch.zeros(33, 21)], dim=-1)
     torch.testing.assert_close(cnn.cell_points(grid[None])[0, :, :2], cnn.feature_xy)
+
+
+def test_feature_xy_matches_the_env_map_grid():
+    from glad_rl.envs.config import MapConfig
+    from glad_rl.envs.elevation_map import ElevationMap
+
+    grid = ElevationMap(MapConfig(), terrain=None, device=torch.device("cpu")).grid_xy_b
+    torch.testing.assert_close(FeatureCNN().feature_xy, grid[::2, ::2].reshape(-1, 2))
 
 
 def test_feature_cnn_is_spatially_aligned():

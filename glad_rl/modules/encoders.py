@@ -140,7 +140,7 @@ class GLADEncoder(TerrainEncoder):
         tau: float = 1.0,
         map_shape: tuple[int, int] = (33, 21),
         resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.0, 0.0),
+        map_center_xy: tuple[float, float] = (0.2, 0.0),
         seed: int = 0,
     ) -> None:
         if not (global_branch or local_branch):
@@ -272,7 +272,7 @@ class AMEEncoder(TerrainEncoder):
         convolve_coordinates: bool = False,
         map_shape: tuple[int, int] = (33, 21),
         resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.0, 0.0),
+        map_center_xy: tuple[float, float] = (0.2, 0.0),
         seed: int = 0,
     ) -> None:
         in_channels = 3 if convolve_coordinates else 1

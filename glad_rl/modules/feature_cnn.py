@@ -32,7 +32,8 @@ class FeatureCNN(nn.Module):
         in_channels: 3 to convolve the xyz coordinates (GLAD), 1 to convolve heights only (AME).
         map_shape: (L, W) scan points.
         resolution: scan spacing in metres, used only for the nominal :attr:`feature_xy`.
-        map_center_xy: base-frame xy (m) of the map centre, used only for :attr:`feature_xy`.
+        map_center_xy: base-frame xy (m) of the map centre, used only for :attr:`feature_xy`; default
+            (0.2, 0) matches the env's ``MapConfig.x_offset`` (the paper does not say where the map sits).
         hidden_channels, embed_dim, stride: conv widths and first-layer stride.
         bn_momentum: momentum of the running-statistics update (torch default 0.1).
 
@@ -49,7 +50,7 @@ class FeatureCNN(nn.Module):
         embed_dim: int = 64,
         stride: int = 2,
         resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.0, 0.0),
+        map_center_xy: tuple[float, float] = (0.2, 0.0),
         bn_momentum: float = 0.1,
     ) -> None:
         super().__init__()
