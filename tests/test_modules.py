@@ -290,3 +290,17 @@ def test_straight_through_weights_are_exactly_one_with_softmax_gradient():
     with torch.no_grad():
         same, none = straight_through_topk(scores, 32, noise)
     assert torch.equal(same, indices) and none is None
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_bf16_autocast_runs_and_stays_close_to_fp32(name):
+    enc = _encoder(name).eval()
+    hmap, proprio = _inputs(batch=(8,))
+    ref = enc(hmap, proprio)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = enc(hmap, proprio)
+        enc.train()
+        enc(hmap, proprio).float().square().sum().backward()
+    assert out.dtype == torch.bfloat16 and out.shape == ref.shape
+    torch.testing.assert_close(out.float(), ref, atol=0.05, rtol=0.05)
+    assert all(p.grad is None or torch.isfinite(p.grad).all() for p in enc.parameters())
