@@ -91,6 +91,19 @@ def test_critic_is_deterministic_in_train_mode():
     assert torch.equal(first, second)
 
 
+def test_no_grad_critic_pass_is_chunked_without_changing_values():
+    _, whole = make_actor_critic("ame", critic_max_rows=None)
+    _, chunked = make_actor_critic("ame", critic_max_rows=7)
+    td = _obs((4, 6))
+    with torch.no_grad():
+        expected = whole(td.clone())["state_value"]
+        got = chunked(td.clone())["state_value"]
+    assert got.shape == (4, 6, 1)
+    torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-5)
+    with pytest.raises(ValueError, match="max_rows"):
+        make_actor_critic("glad", critic_max_rows=0)
+
+
 def test_eval_mode_actor_is_deterministic():
     actor, _ = make_actor_critic("glad")
     actor.eval()

@@ -132,3 +132,13 @@ def test_critic_loss_alone_trains_the_shared_encoder():
     out["loss_critic"].backward()
     grad = critic.module.encoder.cnn.conv1.weight.grad
     assert grad is not None and grad.abs().sum() > 0
+
+
+def test_gae_with_a_chunked_critic_matches_the_whole_pass():
+    """GAE runs the critic under vmap over (root, next); the no-grad chunking must work there too."""
+    results = []
+    for max_rows in (None, 5):
+        actor, critic = make_actor_critic("glad", critic_max_rows=max_rows)
+        results.append(_rollout(actor, critic))
+    for key in ("advantage", "value_target", "state_value"):
+        torch.testing.assert_close(results[1][key], results[0][key], atol=1e-5, rtol=1e-5)

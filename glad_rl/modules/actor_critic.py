@@ -61,15 +61,30 @@ def terrain_encoder_module(
 
 
 class CriticNet(nn.Module):
-    """Value network: terrain encoder + ELU MLP over ``concat(proprio, embedding)`` -> value (..., 1)."""
+    """Value network: terrain encoder + ELU MLP over ``concat(proprio, embedding)`` -> value (..., 1).
 
-    def __init__(self, encoder: TerrainEncoder, mlp: nn.Module) -> None:
+    Without autograd (GAE over a whole rollout: 98,304 rows, doubled by GAE's vmap over root and next)
+    the rows are processed in chunks of ``max_rows`` so activation memory stays bounded (AME's 693
+    features x 64 channels are 177 kB per row in fp32); with autograd, chunking would save nothing.
+    """
+
+    def __init__(self, encoder: TerrainEncoder, mlp: nn.Module, max_rows: int | None = 16384) -> None:
         super().__init__()
+        if max_rows is not None and max_rows < 1:
+            raise ValueError(f"max_rows must be >= 1 or None, got {max_rows}")
         self.encoder = encoder
         self.mlp = mlp
+        self.max_rows = max_rows
 
     def forward(self, height_map: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
-        return self.mlp(proprio, self.encoder(height_map, proprio))
+        lead = height_map.shape[:-3]
+        rows = lead.numel()
+        if torch.is_grad_enabled() or self.max_rows is None or rows <= self.max_rows:
+            return self.mlp(proprio, self.encoder(height_map, proprio))
+        maps = height_map.reshape(rows, *height_map.shape[-3:]).split(self.max_rows)
+        props = proprio.reshape(rows, proprio.shape[-1]).split(self.max_rows)
+        values = [self.mlp(p, self.encoder(m, p)) for m, p in zip(maps, props, strict=True)]
+        return torch.cat(values).reshape(*lead, 1)
 
 
 def make_actor_critic(
@@ -88,6 +103,7 @@ def make_actor_critic(
     value_key="state_value",
     seed: int = 42,
     device: torch.device | str | None = None,
+    critic_max_rows: int | None = 16384,
     **encoder_kwargs,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Build the PPO actor and critic around one shared terrain encoder.
@@ -103,6 +119,7 @@ def make_actor_critic(
         encoder: one of :data:`ENCODERS` (glad, ame, ame_gc, glad_no_global, glad_no_local).
         seed: seeds parameter initialisation (under a forked RNG, global state untouched) and the Gumbel
             generator (paper: seed 42 for everything).
+        critic_max_rows: rows per chunk of a no-grad critic pass (:class:`CriticNet`; None: no chunking).
         encoder_kwargs: forwarded to the encoder constructor (e.g. ``k``, ``num_heads``, ``embed_dim``).
     """
     if encoder not in ENCODERS:
@@ -129,7 +146,7 @@ def make_actor_critic(
         return_log_prob=True,
     )
     critic = ValueOperator(
-        CriticNet(critic_encoder, value_mlp),
+        CriticNet(critic_encoder, value_mlp, critic_max_rows),
         in_keys=[critic_map_key, critic_proprio_key],
         out_keys=[value_key],
     )
