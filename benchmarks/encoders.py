@@ -108,20 +108,18 @@ def bench_one(name, batch, variant, device, warmup, repeats):
 
 
 def rollout_pass(name, rows, device, chunk_rows=None):
-    """One no-grad critic pass over ``rows`` samples in chunks of ``chunk_rows`` (None: one pass).
+    """One no-grad critic pass over ``rows`` samples, in chunks of ``chunk_rows`` (None: one pass).
 
     Returns ms; raises if the values are malformed. (The check is that it runs: no kernel row limit.)"""
     _, critic = _build(name, device)
+    critic.module.max_rows = chunk_rows
     gen = torch.Generator(device=device).manual_seed(0)
     hmap = torch.randn(rows, 33, 21, 3, device=device, generator=gen)
     proprio = torch.randn(rows, 99, device=device, generator=gen)
-    step = chunk_rows or rows
     _sync(device)
     start = time.perf_counter()
     with torch.no_grad():
-        value = torch.cat(
-            [critic.module(hmap[i : i + step], proprio[i : i + step]) for i in range(0, rows, step)]
-        )
+        value = critic.module(hmap, proprio)
     _sync(device)
     if value.shape != (rows, 1) or not torch.isfinite(value).all():
         raise RuntimeError(f"{name}: bad value output {tuple(value.shape)}")
