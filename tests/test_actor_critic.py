@@ -202,7 +202,9 @@ def test_whole_rollout_batch_passes(name):
         small["k"] = 4
     if name == "ame_gc":
         small["global_hidden"] = (16, 8)
-    actor, critic = make_actor_critic(name, actor_proprio_dim=8, critic_proprio_dim=9, action_dim=3, **small)
+    actor, critic = make_actor_critic(
+        name, actor_proprio_dim=8, critic_proprio_dim=9, action_dim=3, critic_max_rows=None, **small
+    )  # one unchunked pass each
     td = _obs((n,), map_shape=(9, 5), actor_dim=8, critic_dim=9)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         actor(td)
