@@ -9,9 +9,9 @@ conv weights; the (B, L, W, 3) map permuted to NCHW already has channels_last st
 in training mode (Gumbel top-K for GLAD) and the ELU MLP [512, 256, 128] -> 29 action means; the training
 step's loss is a stand-in (mean square of the means), its backward the same graph PPO's would be.
 Median over ``--repeats`` after ``--warmup``, CUDA-synchronised. Prints a table and writes
-``encoders.json`` to ``--out``. Besides the five encoders it times ``ame@glad_cnn`` / ``ame_gc@glad_cnn``
-(the baselines on GLAD's stride-2 xyz CNN, N = 187) so both readings of "matched components" are on
-record. With ``--rollout-batch`` (default 98,304 on CUDA) it also runs one no-grad critic pass over a
+``encoders.json`` to ``--out``. Besides the five encoders it times ``ame@ame_cnn`` / ``ame_gc@ame_cnn``
+(the baselines on the original AME CNN: heights only, stride 1, N = 693) so both readings of "matched
+components" are on record. With ``--rollout-batch`` (default 98,304 on CUDA) it also runs one no-grad critic pass over a
 whole rollout per encoder to check large batches.
 """
 
@@ -30,14 +30,14 @@ import torch
 from glad_rl.modules import ENCODERS, make_actor_critic
 
 VARIANTS = ("fp32", "bf16", "bf16_cl", "bf16_cl_compile")
-GLAD_CNN = {"stride": 2, "convolve_coordinates": True}
-"""``<ame|ame_gc>@glad_cnn``: the baselines on GLAD's CNN (N = 187) instead of AME's (N = 693)."""
-BENCH_ENCODERS = [*ENCODERS, "ame@glad_cnn", "ame_gc@glad_cnn"]
+AME_CNN = {"stride": 1, "convolve_coordinates": False}
+"""``<ame|ame_gc>@ame_cnn``: the baselines on the original AME CNN (N = 693), not the shared one (N = 187)."""
+BENCH_ENCODERS = [*ENCODERS, "ame@ame_cnn", "ame_gc@ame_cnn"]
 
 
 def _build(name, device):
     base, _, cnn = name.partition("@")
-    return make_actor_critic(base, device=device, **(GLAD_CNN if cnn else {}))
+    return make_actor_critic(base, device=device, **(AME_CNN if cnn else {}))
 
 
 def _sync(device: torch.device) -> None:
@@ -183,7 +183,7 @@ def main() -> None:
         for batch in args.batches:
             by_name = {r["encoder"]: r for r in results if r["variant"] == variant and r["batch"] == batch}
             if "glad" in by_name:
-                for base in ("ame", "ame_gc", "ame@glad_cnn", "ame_gc@glad_cnn"):
+                for base in ("ame", "ame_gc", "ame@ame_cnn", "ame_gc@ame_cnn"):
                     if base in by_name:
                         ratio = by_name["glad"]["train_step_ms"] / by_name[base]["train_step_ms"]
                         ratios.append({"variant": variant, "batch": batch, "vs": base, "train_ratio": ratio})

@@ -54,8 +54,8 @@ def test_shapes_every_encoder_both_modes(name, train):
 
 def test_feature_counts_follow_the_paper():
     assert GLADEncoder(P).num_features == 187  # 17 x 11
-    assert AMEEncoder(P).num_features == 33 * 21  # one feature per scan point
-    assert AMEEncoder(P, stride=2, convolve_coordinates=True).num_features == 187
+    assert AMEEncoder(P).num_features == 187  # the paper's shared strided CNN
+    assert AMEEncoder(P, stride=1, convolve_coordinates=False).num_features == 33 * 21  # original AME
 
 
 def test_global_weights_sum_to_one_and_context_in_convex_hull():

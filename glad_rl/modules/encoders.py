@@ -255,11 +255,12 @@ class AMEEncoder(TerrainEncoder):
     """AME baseline (He et al. 2025, as the GLAD paper describes it in "Global-Local Terrain Encoding"
     and "Baselines and Ablations"): state-conditioned MHA over *all* N local features.
 
-    Per the GLAD paper, AME convolves only the heights and keeps a one-to-one feature/scan-point
-    correspondence; the original 3D coordinates are then concatenated to the CNN output. Defaults follow
-    that: ``stride=1`` (N = 33 x 21 = 693), ``convolve_coordinates=False`` (1 input channel, xyz concatenated
-    and mapped back to D by a linear layer). ``stride=2, convolve_coordinates=True`` gives GLAD's CNN
-    (N = 187). Everything else matches GLAD: same conv widths, ReLU + BN, D = 64, 16 heads, query =
+    Defaults match the paper's comparison: "Under the shared CNN strided-downsampling configuration"
+    (Training Efficiency) and "GLAD (K=187), AME, and AME-GC all attend over the same 187 features"
+    (Attention-Foothold Alignment), so AME uses GLAD's CNN: ``stride=2``, ``convolve_coordinates=True``
+    (N = 187). The original AME reading (convolve heights only, one-to-one features, xyz concatenated to the
+    CNN output and mapped back to D by a linear layer) is ``stride=1, convolve_coordinates=False``
+    (N = 693). Everything else matches GLAD: same conv widths, ReLU + BN, D = 64, 16 heads, query =
     ``Linear(Linear(proprio))``. Output: ``f`` (D).
     """
 
@@ -268,8 +269,8 @@ class AMEEncoder(TerrainEncoder):
         proprio_dim: int,
         embed_dim: int = 64,
         num_heads: int = 16,
-        stride: int = 1,
-        convolve_coordinates: bool = False,
+        stride: int = 2,
+        convolve_coordinates: bool = True,
         map_shape: tuple[int, int] = (33, 21),
         resolution: float = 0.05,
         map_center_xy: tuple[float, float] = (0.2, 0.0),
