@@ -11,8 +11,8 @@ step's loss is a stand-in (mean square of the means), its backward the same grap
 Median over ``--repeats`` after ``--warmup``, CUDA-synchronised. Prints a table and writes
 ``encoders.json`` to ``--out``. Besides the five encoders it times ``ame@ame_cnn`` / ``ame_gc@ame_cnn``
 (the baselines on the original AME CNN: heights only, stride 1, N = 693) so both readings of "matched
-components" are on record. With ``--rollout-batch`` (default 98,304 on CUDA) it also runs one no-grad critic pass over a
-whole rollout per encoder to check large batches.
+components" are on record. With ``--rollout-batch`` (default 98,304 on CUDA) it also runs one no-grad
+critic pass over a whole rollout per encoder to check large batches.
 """
 
 from __future__ import annotations
