@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
+from glad_rl.modules import fill_map_holes, inject_map_holes
 
 
 def _map(batch=(2,), rows=33, cols=21, seed=0):

@@ -18,6 +18,7 @@ from glad_rl.modules.encoders import (
     replay_gumbel_noise,
 )
 from glad_rl.modules.feature_cnn import FeatureCNN
+from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
 
 __all__ = [
     "AMEEncoder",
@@ -29,6 +30,8 @@ __all__ = [
     "MLP_HIDDEN",
     "OneQueryAttention",
     "TerrainEncoder",
+    "fill_map_holes",
+    "inject_map_holes",
     "make_actor_critic",
     "make_encoder",
     "replay_gumbel_noise",
