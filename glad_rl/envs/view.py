@@ -1,4 +1,4 @@
-"""Render a short random-action rollout of env 0 to PNG frames with MuJoCo's offscreen renderer.
+"""Render a short rollout of env 0 (random actions or a policy) to PNG frames, MuJoCo offscreen.
 
 ``MUJOCO_GL=egl python -m glad_rl.envs.view --out frames/ --terrain flat --steps 100``
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+from collections.abc import Callable
 from pathlib import Path
 
 import matplotlib.image
@@ -23,13 +24,18 @@ from glad_rl.envs.locomotion import make_env
 
 def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int = 1, steps: int = 100,
                    seed: int = 0, action_std: float = 0.3, every: int = 2, width: int = 640,
-                   height: int = 480) -> list[Path]:
-    """Step one robot under N(0, action_std) actions; write every ``every``-th frame; return the paths."""
+                   height: int = 480, policy: Callable | None = None, device: str = "cpu",
+                   **env_overrides) -> list[Path]:
+    """Step one robot and write every ``every``-th frame; return the paths.
+
+    Actions come from ``policy`` (a TensorDict module writing ``"action"``, e.g.
+    ``glad_rl.training.policy.load_policy(ckpt)``) when given, else from N(0, action_std).
+    """
     if steps < 1 or every < 1:
         raise ValueError(f"steps and every must be >= 1, got {steps}, {every}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    env = make_env(num_envs=1, stage=stage, terrain=terrain, seed=seed)
+    env = make_env(num_envs=1, stage=stage, terrain=terrain, seed=seed, device=device, **env_overrides)
     model = env.backend.model
     model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
     model.vis.global_.offheight = max(model.vis.global_.offheight, height)
@@ -39,7 +45,10 @@ def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int
     with mujoco.Renderer(model, height, width) as renderer:
         td = env.reset()
         for k in range(steps):
-            td["action"] = action_std * torch.randn(1, model.nu, generator=gen)
+            if policy is None:
+                td["action"] = action_std * torch.randn(1, model.nu, generator=gen).to(td.device)
+            else:
+                td = policy(td)
             td = env.step(td)["next"]
             if td["done"].any():
                 td = env.reset(td.exclude("done", "terminated", "truncated").set("_reset", td["done"]))
