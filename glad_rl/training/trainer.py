@@ -198,6 +198,12 @@ class PPOTrainer:
                 bar.update(1)
                 bar.set_postfix(ret=f"{metrics['episode_return']:.2f}", lvl=f"{metrics['terrain_level']:.2f}",
                                 sps=f"{metrics['env_steps_per_s']:.0f}", kl=f"{metrics['kl']:.4f}")
+                if not progress and (self.iteration % 10 == 0 or self.iteration == total):
+                    # Without the bar (logs, batch jobs) a line every 10 iterations shows progress.
+                    print(f"iter {self.iteration}/{total}  return {metrics['episode_return']:.3f}  "
+                          f"ep_len {metrics['episode_length']:.1f}  "
+                          f"level {metrics['terrain_level']:.2f}  steps/s {metrics['env_steps_per_s']:.0f}  "
+                          f"kl {metrics['kl']:.4f}", flush=True)
                 if on_iteration is not None:
                     on_iteration(self.iteration, metrics)
                 if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total:
