@@ -98,4 +98,6 @@ def make_torchrl_collector(env: EnvBase, policy: TensorDictModuleBase, steps_per
     """torchrl's own single-process collector over the same env/policy (one batch = one rollout)."""
     return Collector(env, policy, frames_per_batch=env.batch_size.numel() * steps_per_env,
                      total_frames=total_frames, device=env.device,
-                     exploration_type=ExplorationType.RANDOM)
+                     exploration_type=ExplorationType.RANDOM,
+                     # The policy is feed-forward: it needs no InitTracker or other policy transforms.
+                     auto_register_policy_transforms=False)
