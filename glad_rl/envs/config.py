@@ -84,6 +84,7 @@ class RewardConfig:
     feet_slip: float = -0.2
     undesired_contacts: float = -1.0
     termination: float = -200.0
+    alive: float = 0.15  # unitree_rl_gym G1: a per-step bonus so surviving beats the per-step penalties
 
     def weights(self) -> dict[str, float]:
         """Term name -> weight (the parameters that are not term weights are left out)."""

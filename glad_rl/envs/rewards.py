@@ -65,4 +65,5 @@ def compute_reward_terms(x: RewardInputs, cfg: RewardConfig) -> dict[str, torch.
         "feet_slip": slip,
         "undesired_contacts": x.undesired_count,
         "termination": x.terminated.float(),
+        "alive": 1.0 - x.terminated.float(),
     }
