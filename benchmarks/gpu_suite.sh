@@ -10,9 +10,9 @@ export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 date -u +%FT%TZ | tee -a "$out/gpu.txt"
 timeout 45 python benchmarks/terrain.py --device cuda --out "$out/terrain" 2>&1 | tee "$out/terrain.log"
-timeout 110 python benchmarks/encoders.py --device cuda --encoders glad ame ame_gc glad_no_global glad_no_local \
+timeout 90 python benchmarks/encoders.py --device cuda --encoders glad ame ame_gc glad_no_global glad_no_local \
   --warmup 5 --repeats 10 --out "$out/encoders" 2>&1 | tee "$out/encoders.log"
 timeout 250 python benchmarks/env_gpu.py --num-envs 1024,4096,8192 --steps 50 --repeats 2 --profile-steps 5 \
   --out "$out/env_gpu" 2>&1 | tee "$out/env_gpu.log"
-timeout 110 python benchmarks/ppo_iteration.py --device cuda --backend warp --num-envs 4096 \
+timeout 90 python benchmarks/ppo_iteration.py --device cuda --backend warp --num-envs 4096 \
   --encoders glad,ame,ame_gc --repeats 2 --out "$out/ppo_iteration" 2>&1 | tee "$out/ppo_iteration.log"
