@@ -9,15 +9,11 @@ from glad_rl.collectors import RolloutCollector, make_torchrl_collector
 from glad_rl.envs import make_env
 from glad_rl.modules import make_actor_critic
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 N, T = 2, 5
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def make(seed=0, encoder="glad"):

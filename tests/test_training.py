@@ -12,16 +12,11 @@ from glad_rl.envs.config import RewardConfig
 from glad_rl.modules import ENCODERS
 from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, small_demo_config
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py"
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    # Two cores shared with MuJoCo's threads: torch's spinning intra-op threads slow everything 10x.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 def tiny_cfg(out, **kw):
