@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import signal
 import sys
 
 from glad_rl.collectors import COLLECTORS
@@ -93,8 +94,14 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     return cfg, demo
 
 
+def _interrupt_on_sigterm(signum, frame) -> None:
+    """SIGTERM (``timeout``, schedulers, ``kill``) stops the run like Ctrl-C: it keeps a checkpoint."""
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> str:
     args = parse_args(argv)
+    signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
     cfg, demo = config_from_args(args)
     cfg.validate()
     if demo:

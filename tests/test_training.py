@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import importlib.util
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -191,3 +194,19 @@ def test_lean_and_torchrl_collectors_train_identically(tmp_path):
         trainer.train(progress=False, on_iteration=lambda i, m, log=log: log.append(
             (m["reward_per_step"], m["kl"], m["loss_critic"])))
     assert logs["torchrl"] == logs["lean"]
+
+
+@pytest.mark.slow
+def test_sigterm_stops_the_recipe_and_keeps_a_checkpoint(tmp_path):
+    """``timeout`` / schedulers send SIGTERM: the run stops like Ctrl-C and writes its checkpoint."""
+    cmd = [sys.executable, str(RECIPE), "--iterations", "1000", "--num-envs", "2", "--steps-per-env", "2",
+           "--out", str(tmp_path), "--no-progress"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    for line in proc.stdout:  # the first progress line: training is under way
+        if line.startswith("iter 10/"):
+            break
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 1, out  # the recipe exits 0 only for a finished run
+    assert "interrupted: saved the state after iteration" in out
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] >= 9
