@@ -14,7 +14,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
-from glad_rl.envs.backends import BACKENDS, make_backend
+from glad_rl.envs.backends import check_backend_name, make_backend
 from glad_rl.envs.commands import VelocityCommand
 from glad_rl.envs.config import EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
@@ -317,8 +317,7 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
         **config_overrides: any field of :class:`~glad_rl.envs.config.EnvConfig` or its sections by name,
             e.g. ``episode_length_s=10``, ``pushes=False``, ``fixed_command=(0.5, 0, 0)``.
     """
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; choose one of {sorted(BACKENDS)}")
+    check_backend_name(backend)  # before the (slow) scene build
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
     cfg = make_config(stage, **config_overrides)
