@@ -135,6 +135,7 @@ def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.de
         "nconmax": backend.nconmax, "njmax": backend.njmax, "naconmax": backend.naconmax,
         "peak_nacon": backend.peak_nacon, "peak_nefc": backend.peak_nefc,
         "overflow_count": backend.overflow_count, "solver_limit_count": backend.solver_limit_count,
+        "hfield_cap_count": backend.hfield_cap_count,
         "profile_top": profile_rows,
     }
 
@@ -187,14 +188,14 @@ def main() -> None:
 
     print(f"\nwarp backend, stage-2 terrain, {card}")
     head = (f"{'envs':>6} {'env steps/s':>12} {'raw steps/s':>12} {'env/raw':>8} {'physics %':>9} "
-            f"{'nacon/max':>11} {'nefc/max':>10} {'overflow':>8}")
+            f"{'nacon/max':>11} {'nefc/max':>10} {'overflow':>8} {'hfield cap':>10}")
     print(head)
     for r in results:
         print(f"{r['num_envs']:>6} {r['env_policy_steps_per_s']:>12,.0f} "
               f"{r['raw_policy_steps_per_s']:>12,.0f} "
               f"{r['env_over_raw']:>8.2f} {100 * r['physics_share_of_env_time']:>8.0f}% "
               f"{r['peak_nacon']:>5}/{r['naconmax']:<5} {r['peak_nefc']:>4}/{r['njmax']:<5} "
-              f"{r['overflow_count']:>8}")
+              f"{r['overflow_count']:>8} {r['hfield_cap_count']:>10}")
     print("\ntop ops per env step at", results[-1]["num_envs"], "envs (self time):")
     for row in results[-1]["profile_top"]:
         print(f"  {row['self_ms_per_step']:8.3f} ms  x{row['calls']:<6} {row['name'][:80]}")

@@ -2,12 +2,14 @@
 
 The env owns no physics: it turns the backend's raw ``qpos``/``qvel``/``sensordata`` into observations,
 rewards, terminations and resets with batched torch on ``backend.device`` (no per-env Python, no host
-syncs in ``_step`` except the optional non-finite-action check), so the CPU and Warp backends share it.
+syncs in ``_step`` except the optional non-finite-action check and the any-diverged check), so the CPU
+and Warp backends share it.
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -190,7 +192,29 @@ class G1LocomotionEnv(EnvBase):
         lane = torch.where(self.scene.directional[self.types], yaw, float("nan"))
         self.commands.lane_heading = torch.where(mask, lane, self.commands.lane_heading)
 
+    @contextmanager
+    def _single_threaded_torch(self):
+        """On CPU, run the env's torch ops on one intra-op thread and restore the setting after.
+
+        The ops are small (N x 693 map points) and gain nothing from threads, while torch's OpenMP
+        workers spin after each parallel op and steal the cores ``mujoco.rollout`` steps on: measured
+        at 16 envs on 2 cores, ``backend.step`` took ~30% longer with 2 torch threads than with 1.
+        """
+        if self.device.type != "cpu":
+            yield
+            return
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(threads)
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        with self._single_threaded_torch():
+            return self._reset_envs(tensordict)
+
+    def _reset_envs(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         n, dev = self.num_envs, self.device
         mask = torch.ones(n, dtype=torch.bool, device=dev)
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -219,6 +243,10 @@ class G1LocomotionEnv(EnvBase):
 
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        with self._single_threaded_torch():
+            return self._step_envs(tensordict)
+
+    def _step_envs(self, tensordict: TensorDictBase) -> TensorDictBase:
         n, cfg, tc = self.num_envs, self.cfg, self.cfg.terminations
         action = tensordict.get("action")
         if tuple(action.shape) != (n, g1.NUM_JOINTS):
@@ -237,7 +265,9 @@ class G1LocomotionEnv(EnvBase):
         diverged = getattr(self.backend, "diverged", None)  # protocol addition; older backends lack it
         if diverged is not None:
             bad = bad | diverged
-        if self.device.type != "cpu" or bool(bad.any()):  # the check is free on CPU; on GPU stay sync-free
+        # One host sync on GPU, far cheaper than the batched forward pass a respawn runs over all worlds
+        # (measured on an H100: an unconditional respawn made ~7 physics passes per step instead of 6).
+        if bool(bad.any()):
             self._respawn(bad)
         self.nan_reset_count = self.nan_reset_count + bad.sum()
         s = self._read_state()

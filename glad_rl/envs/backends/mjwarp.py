@@ -44,10 +44,15 @@ __all__ = ["MujocoWarpBackend", "default_contact_sizes"]
 _PER_WORLD_FIELDS = ("pair_friction", "body_mass", "body_subtreemass",
                      "body_invweight0", "dof_invweight0", "tendon_invweight0", "actuator_acc0")
 
-# Data.overflow bits: buffers too small (contacts or constraints dropped: warned, counted) and
-# solver iteration caps reached (the solution is less converged: counted only).
+# Data.overflow bits: buffers too small (contacts or constraints dropped: warned, counted), solver
+# iteration caps reached (the solution is less converged: counted only), and height-field pairs with
+# more than MJ_MAXCONPAIR (50) prisms in contact (counted only: MuJoCo C caps the prism search the same
+# way, picking the pair's contacts from the first 50; no buffer size changes it). On the H100 run of
+# benchmarks/env_gpu.py ~40% of worlds set the HFIELD bit (fallen robots lying on 2 cm cells) with
+# contact buffers at under 6% of their size.
 _SOLVER_LIMITS = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
-_BUFFER_OVERFLOWS = int(mjw.OverflowType.ALL) & ~_SOLVER_LIMITS
+_HFIELD_CAP = int(mjw.OverflowType.HFIELD)
+_BUFFER_OVERFLOWS = int(mjw.OverflowType.ALL) & ~(_SOLVER_LIMITS | _HFIELD_CAP)
 
 # Peak counters written on the device every substep: total contacts (all worlds), broadphase
 # candidates (all worlds), largest constraint-row count of any one world.
@@ -186,6 +191,7 @@ class MujocoWarpBackend:
         self._steps_since_check = 0
         self.overflow_count = 0
         self.solver_limit_count = 0
+        self.hfield_cap_count = 0
         self.peak_nacon = 0
         self.peak_nefc = 0
         # Sensors (and poses) of the initial state, so sensordata is valid before the first step.
@@ -282,7 +288,8 @@ class MujocoWarpBackend:
 
         Returns the number of worlds whose buffers overflowed since the last check; :attr:`overflow_count`
         accumulates it, :attr:`solver_limit_count` counts worlds whose solver or line search hit its
-        iteration cap (no warning), :attr:`peak_nacon` / :attr:`peak_nefc` hold the largest counts seen.
+        iteration cap and :attr:`hfield_cap_count` worlds with a height-field pair over MuJoCo's prism
+        cap (neither warns), :attr:`peak_nacon` / :attr:`peak_nefc` hold the largest counts seen.
         """
         self._steps_since_check = 0
         self._sync_torch_to_warp()
@@ -291,6 +298,7 @@ class MujocoWarpBackend:
         self.peak_nacon = max(self.peak_nacon, peaks[_PEAK_NACON])
         self.peak_nefc = max(self.peak_nefc, peaks[_PEAK_NEFC])
         self.solver_limit_count += int(((flags & _SOLVER_LIMITS) != 0).sum())
+        self.hfield_cap_count += int(((flags & _HFIELD_CAP) != 0).sum())
         buffer_flags = flags & _BUFFER_OVERFLOWS
         n_over = int((buffer_flags != 0).sum())
         if n_over:
