@@ -110,12 +110,14 @@ def bench_one(name, batch, variant, device, warmup, repeats):
 def rollout_pass(name, rows, device, chunk_rows=None):
     """One no-grad critic pass over ``rows`` samples, in chunks of ``chunk_rows`` (None: one pass).
 
-    Returns ms; raises if the values are malformed. (The check is that it runs: no kernel row limit.)"""
+    Returns ms of the second of two passes; raises if the values are malformed. (The check is that it runs: no kernel row limit.)"""
     _, critic = _build(name, device)
     critic.module.max_rows = chunk_rows
     gen = torch.Generator(device=device).manual_seed(0)
     hmap = torch.randn(rows, 33, 21, 3, device=device, generator=gen)
     proprio = torch.randn(rows, 99, device=device, generator=gen)
+    with torch.no_grad():  # warm-up pass: the first one at a new shape pays kernel selection and
+        critic.module(hmap, proprio)  # allocation (the H100 run without it timed GLAD, the first, at 446 ms)
     _sync(device)
     start = time.perf_counter()
     with torch.no_grad():
