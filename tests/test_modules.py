@@ -155,6 +155,20 @@ def test_gumbel_generator_state_travels_with_the_state_dict():
     assert torch.equal(resumed.draw_gumbel(shape, cpu), expected)
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks loading a CUDA run on a machine without CUDA")
+def test_state_dict_of_a_cuda_run_loads_without_cuda():
+    enc = GLADEncoder(P, seed=1)
+    enc.draw_gumbel(torch.Size([2]), torch.device("cpu"))
+    state = enc.state_dict()
+    extra = next(k for k in state if k.endswith("_extra_state"))
+    cpu_state = state[extra]["cpu"]
+    state[extra] = {"cuda:0": cpu_state.clone(), "cpu": cpu_state}  # as a GPU run's checkpoint holds
+    resumed = GLADEncoder(P, seed=99)
+    resumed.load_state_dict(state)
+    shape, cpu = torch.Size([2]), torch.device("cpu")
+    assert torch.equal(resumed.draw_gumbel(shape, cpu), enc.draw_gumbel(shape, cpu))
+
+
 def test_changing_k_at_inference():
     enc = _encoder("glad").eval()
     hmap, proprio = _inputs()

@@ -83,8 +83,12 @@ class TerrainEncoder(nn.Module):
         return {str(device): gen.get_state() for device, gen in self._generators.items()}
 
     def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore the saved generators; states of CUDA devices this machine lacks (a GPU run evaluated
+        on a CPU) are dropped, so draws there would restart from ``seed``."""
         self._generators.clear()  # twins share this dict, so both resume
         for device, gen_state in state.items():
+            if torch.device(device).type == "cuda" and not torch.cuda.is_available():
+                continue
             gen = torch.Generator(device=device)
             gen.set_state(gen_state)
             self._generators[torch.device(device)] = gen
