@@ -12,7 +12,17 @@ import torch
 
 from glad_rl.envs.config import MapConfig
 
-__all__ = ["ElevationMap"]
+__all__ = ["ElevationMap", "map_grid_xy_b"]
+
+
+def map_grid_xy_b(cfg: MapConfig, device: torch.device | str = "cpu") -> torch.Tensor:
+    """(L, W, 2) yaw-aligned base-frame xy of the map cells (m): x forward along L, y left along W,
+    both ascending (cell (0, 0) is rear right), centred ``cfg.x_offset`` ahead of the base."""
+    half_l = (cfg.length_points - 1) * cfg.resolution / 2
+    half_w = (cfg.width_points - 1) * cfg.resolution / 2
+    x = torch.linspace(-half_l, half_l, cfg.length_points, device=device) + cfg.x_offset
+    y = torch.linspace(-half_w, half_w, cfg.width_points, device=device)
+    return torch.stack(torch.meshgrid(x, y, indexing="ij"), dim=-1)
 
 
 class ElevationMap:
@@ -25,11 +35,7 @@ class ElevationMap:
     def __init__(self, cfg: MapConfig, terrain, device: torch.device):
         self.cfg = cfg
         self.terrain = terrain
-        half_l = (cfg.length_points - 1) * cfg.resolution / 2
-        half_w = (cfg.width_points - 1) * cfg.resolution / 2
-        x = torch.linspace(-half_l, half_l, cfg.length_points, device=device) + cfg.x_offset
-        y = torch.linspace(-half_w, half_w, cfg.width_points, device=device)
-        self.grid_xy_b = torch.stack(torch.meshgrid(x, y, indexing="ij"), dim=-1)
+        self.grid_xy_b = map_grid_xy_b(cfg, device)
 
     @property
     def shape(self) -> tuple[int, int, int]:

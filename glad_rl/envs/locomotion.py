@@ -18,6 +18,7 @@ from glad_rl.envs.backends import check_backend_name, make_backend
 from glad_rl.envs.commands import VelocityCommand
 from glad_rl.envs.config import EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
+from glad_rl.envs.observations import PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
 from glad_rl.envs.rewards import RewardInputs, compute_reward_terms
 from glad_rl.envs.robots import g1
@@ -26,7 +27,6 @@ from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
 
 __all__ = ["G1LocomotionEnv", "make_env", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM"]
 
-PROPRIO_DIM = 3 + 3 + 3 + 3 * g1.NUM_JOINTS  # ang vel, gravity, command, q, qd, prev action = 96
 CRITIC_PROPRIO_DIM = PROPRIO_DIM + 3  # + base linear velocity = 99
 _SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
 
@@ -70,7 +70,6 @@ class G1LocomotionEnv(EnvBase):
         self._torque_limit = torch.as_tensor(model.jnt_actfrcrange[jids, 1], **f32)
         self._q_low = torch.as_tensor(model.jnt_range[jids, 0], **f32)
         self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
-        self._gravity_w = torch.tensor([0.0, 0.0, -1.0], **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
         self.commands = VelocityCommand(cfg.commands, n, dev)
@@ -143,7 +142,7 @@ class G1LocomotionEnv(EnvBase):
         return {
             "base_pos_w": qpos[:, :3], "quat": quat, "yaw": yaw_from_quat(quat),
             "lin_vel_b": quat_rotate_inverse(quat, qvel[:, :3]), "ang_vel_b": qvel[:, 3:6],
-            "gravity_b": quat_rotate_inverse(quat, self._gravity_w.expand(n, 3)),
+            "gravity_b": gravity_in_base(quat),
             "q": qpos[:, 7:], "qd": qvel[:, 6:],
             "contact": feet[..., 0] > 0.5,
             "foot_pos_w": sens[:, lay.feet_pos].view(n, 2, 3),
@@ -154,9 +153,8 @@ class G1LocomotionEnv(EnvBase):
 
     def _observe(self, s: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         cfg, r = self.cfg, self.randomizer
-        cmd = self.commands.command
-        q_rel = s["q"] - self._stand_q
-        clean = torch.cat((s["ang_vel_b"], s["gravity_b"], cmd, q_rel, s["qd"], self.prev_action), dim=-1)
+        clean = actor_proprio(s["ang_vel_b"], s["gravity_b"], self.commands.command, s["q"], s["qd"],
+                              self.prev_action, self._stand_q)
         critic_map = self.map(s["base_pos_w"], s["yaw"])
         if r.cfg.obs_noise:
             noisy = clean + r.proprio_noise(clean.shape, self._gen)

@@ -1,0 +1,39 @@
+"""The actor's proprioceptive vector, built from robot readings: one definition for the env and a robot.
+
+``G1LocomotionEnv`` builds its observations with these functions from MuJoCo state, and
+``glad_rl.deploy.PolicyRunner`` builds them from joint encoders and the IMU, so the two cannot drift.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from glad_rl.envs.robots.g1 import NUM_JOINTS
+from glad_rl.envs.rotations import quat_rotate_inverse
+
+__all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "gravity_in_base", "actor_proprio"]
+
+#: The actor's proprio vector, in order: (name, size, unit). Joints in ``g1.JOINT_NAMES`` order.
+PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
+    ("base_ang_vel_b", 3, "rad/s, base (pelvis) frame"),
+    ("gravity_b", 3, "unit vector of gravity in the base frame"),
+    ("command", 3, "vx m/s, vy m/s, yaw rate rad/s"),
+    ("joint_pos_rel", NUM_JOINTS, "rad, joint position minus the default (stand) pose"),
+    ("joint_vel", NUM_JOINTS, "rad/s"),
+    ("prev_action", NUM_JOINTS, "previous action, policy units, clipped as executed"),
+)
+PROPRIO_DIM = sum(size for _, size, _ in PROPRIO_LAYOUT)  # 96
+
+
+def gravity_in_base(quat_wxyz: torch.Tensor) -> torch.Tensor:
+    """(..., 3) unit gravity in the base frame of orientations ``quat_wxyz`` (..., 4), world z up."""
+    down = torch.tensor([0.0, 0.0, -1.0], dtype=quat_wxyz.dtype, device=quat_wxyz.device)
+    return quat_rotate_inverse(quat_wxyz, down.expand(*quat_wxyz.shape[:-1], 3))
+
+
+def actor_proprio(ang_vel_b: torch.Tensor, gravity_b: torch.Tensor, command: torch.Tensor,
+                  joint_pos: torch.Tensor, joint_vel: torch.Tensor, prev_action: torch.Tensor,
+                  default_joint_pos: torch.Tensor) -> torch.Tensor:
+    """(..., 96) noiseless actor proprio in :data:`PROPRIO_LAYOUT` order (joints (..., 29), rad)."""
+    return torch.cat((ang_vel_b, gravity_b, command, joint_pos - default_joint_pos, joint_vel, prev_action),
+                     dim=-1)
