@@ -1,0 +1,25 @@
+"""Deployment: export a trained actor to ONNX (+ JSON sidecar) and run it on a robot at 50 Hz.
+
+- :func:`export_policy` (``recipes/export_policy.py``): checkpoint -> ``policy.onnx`` + ``policy.json``.
+- :class:`PolicyRunner`: the on-robot path in one call per control period, joint / IMU readings and a
+  map with holes -> PD targets, from the two exported files alone.
+"""
+
+from glad_rl.deploy.export import (
+    INPUT_NAMES,
+    OUTPUT_NAMES,
+    ExportResult,
+    export_onnx,
+    export_policy,
+    load_sidecar,
+    make_session,
+    onnx_actions,
+    sidecar_path,
+    verify_onnx,
+)
+from glad_rl.deploy.policy import DeployPolicy, checkpoint_env_config, load_deploy_policy
+from glad_rl.deploy.runner import PolicyRunner, RobotState, RunnerStep
+
+__all__ = ["DeployPolicy", "ExportResult", "INPUT_NAMES", "OUTPUT_NAMES", "PolicyRunner", "RobotState",
+           "RunnerStep", "checkpoint_env_config", "export_onnx", "export_policy", "load_deploy_policy",
+           "load_sidecar", "make_session", "onnx_actions", "sidecar_path", "verify_onnx"]
