@@ -3,7 +3,8 @@
 #   bash benchmarks/gpu_suite.sh OUT_DIR [LOG_DIR]     (LOG_DIR, default OUT_DIR: the printed tables)
 # Each stage has its own time limit so one failure leaves the others' results.
 # Stages, most needed first: env vs raw mujoco_warp (issue 5, compiles warp's kernels), one full PPO
-# iteration per encoder (issue 6), encoders (issue 2), terrain sampler (issue 3).
+# iteration per encoder (issue 6), encoders (issue 2), terrain sampler (issue 3), single-robot
+# inference latency of the exported policy (issue 8).
 set -u
 out=${1:?usage: gpu_suite.sh OUT_DIR [LOG_DIR]}; logs=${2:-$out}; mkdir -p "$out" "$logs"
 export PYTHONUNBUFFERED=1
@@ -16,3 +17,5 @@ timeout 90 python benchmarks/ppo_iteration.py --device cuda --backend warp --num
 timeout 90 python benchmarks/encoders.py --device cuda --encoders glad ame ame_gc glad_no_global glad_no_local \
   --warmup 5 --repeats 10 --out "$out/encoders" 2>&1 | tee "$logs/encoders.log"
 timeout 45 python benchmarks/terrain.py --device cuda --out "$out/terrain" 2>&1 | tee "$logs/terrain.log"
+timeout 75 python benchmarks/inference.py --device cuda --pin-core 2 --out "$out/inference" 2>&1 \
+  | tee "$logs/inference.log"
