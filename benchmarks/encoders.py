@@ -110,7 +110,8 @@ def bench_one(name, batch, variant, device, warmup, repeats):
 def rollout_pass(name, rows, device, chunk_rows=None):
     """One no-grad critic pass over ``rows`` samples, in chunks of ``chunk_rows`` (None: one pass).
 
-    Returns ms of the second of two passes; raises if the values are malformed. (The check is that it runs: no kernel row limit.)"""
+    Returns ms of the second of two passes; raises if the values are malformed. (The check is that it
+    runs: no kernel row limit.)"""
     _, critic = _build(name, device)
     critic.module.max_rows = chunk_rows
     gen = torch.Generator(device=device).manual_seed(0)
