@@ -83,11 +83,12 @@ def _run_env(env, steps: int, warmup: int = 5) -> float:
     return steps * env.num_envs / (time.perf_counter() - t0)
 
 
-def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str
-              ) -> tuple[float, float]:
+def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str,
+              compile_math: bool = False) -> tuple[float, float]:
     """(env policy steps/s (x num_envs) with observations, rewards and resets, share of that wall time
-    spent inside ``backend.step``)."""
-    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads)
+    spent inside ``backend.step``), after 5 untimed warm-up steps (which pay ``compile_math``'s compile)."""
+    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads,
+                   compile_math=compile_math)
     backend, step, spent = env.backend, env.backend.step, [0.0]
 
     def timed_step(ctrl):
@@ -95,6 +96,8 @@ def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, devi
         step(ctrl)
         spent[0] += time.perf_counter() - t0
 
+    if compile_math:
+        _run_env(env, 5, warmup=0)
     backend.step = timed_step
     rate = _run_env(env, steps, warmup=0)
     return rate, spent[0] * rate / (steps * num_envs)
@@ -109,6 +112,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--threads", type=int, default=os.cpu_count())
     p.add_argument("--device", default="cpu", help="torch device of the env tensors (physics is CPU)")
     p.add_argument("--repeats", type=int, default=3, help="alternating raw/env runs; medians reported")
+    p.add_argument("--compile-math", action="store_true", help="env with compile_math=True (torch.compile)")
     p.add_argument("--out", default=None, help="folder for env_cpu.json")
     a = p.parse_args(argv)
     terrain = None if a.terrain == "layout" else a.terrain
@@ -118,14 +122,15 @@ def main(argv: list[str] | None = None) -> None:
         raws, envs, shares = [], [], []
         for _ in range(a.repeats):  # alternate the two sides so load changes hit both alike
             raws.append(bench_raw(model, substeps, states, ctrls, min(a.threads, n)))
-            rate, share = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device)
+            rate, share = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device, a.compile_math)
             envs.append(rate)
             shares.append(share)
         raw, env = float(np.median(raws)), float(np.median(envs))
         rows.append({"num_envs": n, "raw_policy_steps_per_s": raw, "env_steps_per_s": env,
                      "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw,
                      "env_physics_share": float(np.median(shares)), "raw_runs": raws, "env_runs": envs})
-    print(f"terrain={a.terrain} stage={a.stage} substeps={substeps} threads={a.threads} device={a.device}")
+    print(f"terrain={a.terrain} stage={a.stage} substeps={substeps} threads={a.threads} device={a.device} "
+          f"compile_math={a.compile_math}")
     print(f"{'envs':>6} {'raw rollout (steps/s)':>22} {'env (steps/s)':>14} {'ratio':>6} "
           f"{'physics share':>14}")
     for r in rows:
@@ -135,7 +140,8 @@ def main(argv: list[str] | None = None) -> None:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         meta = {"terrain": a.terrain, "stage": a.stage, "substeps": substeps, "threads": a.threads,
-                "device": a.device, "cpu_count": os.cpu_count(), "machine": platform.machine(),
+                "device": a.device, "compile_math": a.compile_math, "cpu_count": os.cpu_count(),
+                "machine": platform.machine(),
                 "torch": torch.__version__, "mujoco": mujoco.__version__, "steps": a.steps}
         (out / "env_cpu.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
 

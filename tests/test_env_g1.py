@@ -50,6 +50,17 @@ def test_same_seed_bit_identical_different_seed_differs():
     assert not torch.equal(a["proprio"], c["proprio"])
 
 
+@pytest.mark.slow
+def test_compiled_step_math_matches_eager():
+    # Stage 2 on a layout: noise, drift (the map's second signature) and non-flat terrain.
+    kw = dict(num_envs=2, stage=2, seed=3, **SMALL_LAYOUT)
+    eager = _rollout(make_env(**kw), 6, seed=0)
+    compiled = _rollout(make_env(compile_math=True, **kw), 6, seed=0)
+    for key in ("proprio", "height_map", "reward", "base_pos_w"):
+        torch.testing.assert_close(compiled[key], eager[key], rtol=1e-5, atol=1e-5, msg=key)
+    assert torch.equal(compiled["done"], eager["done"])
+
+
 def test_partial_reset_resets_only_masked_envs():
     env = make_env(num_envs=3, terrain="flat", seed=0)
     td = env.reset()

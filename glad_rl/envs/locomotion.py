@@ -74,6 +74,11 @@ class G1LocomotionEnv(EnvBase):
         self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
+        # The pure tensor functions of a step, optionally fused by torch.compile (``cfg.compile_math``).
+        compiled = (lambda f: torch.compile(f, dynamic=False)) if cfg.compile_math else (lambda f: f)
+        self._state_fn = compiled(self._state_from_physics)
+        self._map_fn = compiled(self.map.__call__)
+        self._reward_fn = compiled(compute_reward_terms)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
@@ -137,7 +142,10 @@ class G1LocomotionEnv(EnvBase):
 
     # -- physics state -> quantities ---------------------------------------------------------------------
     def _read_state(self) -> dict[str, torch.Tensor]:
-        qpos, qvel, sens = self.backend.qpos, self.backend.qvel, self.backend.sensordata
+        return self._state_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata)
+
+    def _state_from_physics(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor
+                            ) -> dict[str, torch.Tensor]:
         n, lay = self.num_envs, self._layout
         quat = qpos[:, 3:7]
         feet = sens[:, lay.feet_contact].view(n, 2, 4)
@@ -157,13 +165,13 @@ class G1LocomotionEnv(EnvBase):
         cfg, r = self.cfg, self.randomizer
         clean = actor_proprio(s["ang_vel_b"], s["gravity_b"], self.commands.command, s["q"], s["qd"],
                               self.prev_action, self._stand_q)
-        critic_map = self.map(s["base_pos_w"], s["yaw"])
+        critic_map = self._map_fn(s["base_pos_w"], s["yaw"])
         if r.cfg.obs_noise:
             noisy = clean + r.proprio_noise(clean.shape, self._gen)
         else:
             noisy = clean
         if r.cfg.map_drift or r.cfg.obs_noise:
-            actor_map = self.map(s["base_pos_w"], s["yaw"], *r.map_drift_args())
+            actor_map = self._map_fn(s["base_pos_w"], s["yaw"], *r.map_drift_args())
             actor_map = r.add_map_noise(actor_map, self._gen)
         else:
             actor_map = critic_map
@@ -295,7 +303,7 @@ class G1LocomotionEnv(EnvBase):
         self.commanded_distance = self.commanded_distance + cmd[:, :2].norm(dim=-1) * self.dt
         q_err = target - s["q"]
         torques = (self._kp * q_err - self._kd * s["qd"]).clamp(-self._torque_limit, self._torque_limit)
-        terms = compute_reward_terms(RewardInputs(
+        terms = self._reward_fn(RewardInputs(
             lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"], command=cmd,
             joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high, torques=torques,
             action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
@@ -319,8 +327,10 @@ class G1LocomotionEnv(EnvBase):
         out = self._observe(s)
         out.update({
             "reward_terms": TensorDict({k: v[:, None] for k, v in terms.items()}, batch_size=self.batch_size),
-            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"],
-            "foot_pos_w": s["foot_pos_w"],
+            # Copies: on the warp backend these would be views of simulator memory, changing under a
+            # caller who keeps the tensordict.
+            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(),
+            "foot_pos_w": s["foot_pos_w"].clone(),
             "foot_contact": s["contact"], "touchdown": touchdown,
             "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,
             "command": self.commands.command.clone(),
