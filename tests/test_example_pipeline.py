@@ -34,20 +34,25 @@ def test_foreign_env_passes_check_env_specs(example):
 
 
 def test_glad_replays_its_draws_in_the_foreign_pipeline(example):
-    """Importance ratio of the rollout's actions is 1 inside replay_gumbel_noise, not outside it."""
+    """Inside replay_gumbel_noise the loss's re-run of the actor gives the rollout's action distribution
+    (so PPO's first importance ratio is 1); outside it, fresh Gumbel draws pick other features.
+
+    Compared on the distribution's parameters: recomputing a TanhNormal log-prob from the squashed action
+    adds float32 atanh rounding near the bounds (~1e-5) that has nothing to do with GLAD."""
     env = example.make_env(num_envs=4, seed=0)
     actor, _ = example.make_ppo_models(env, seed=0)
-    with torch.no_grad():
+    with torch.random.fork_rng(devices=[]), torch.no_grad():
+        torch.manual_seed(0)  # the action samples
         batch = env.rollout(6, actor, break_when_any_done=False).reshape(-1)
 
-    def max_ratio_error():
+    def max_param_error():
         with torch.no_grad():
-            log_prob = actor.get_dist(batch.clone()).log_prob(batch["action"])
-        return (log_prob - batch["action_log_prob"]).exp().sub(1).abs().max().item()
+            params = actor.get_dist_params(batch.exclude("loc", "scale"))
+        return max((params[k] - batch[k]).abs().max().item() for k in ("loc", "scale"))
 
     with replay_gumbel_noise(actor):
-        assert max_ratio_error() < 1e-5
-    assert max_ratio_error() > 1e-4  # fresh Gumbel draws pick other features
+        assert max_param_error() < 1e-5
+    assert max_param_error() > 1e-4
 
 
 def test_example_script_runs_end_to_end():
