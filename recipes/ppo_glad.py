@@ -8,9 +8,14 @@ Paper scale on one GPU (4096 envs, 10,000 iterations per stage, seed 42), stage 
     python recipes/ppo_glad.py --paper-scale --backend warp --device cuda --encoder glad --stage 2 \\
         --init-from runs/glad_s1/checkpoints/last.pt --out runs/glad_s2
 
+Several GPUs of a host (one process per GPU, ``--num-envs`` per GPU; NCCL, or gloo with ``--device cpu``):
+
+    torchrun --standalone --nproc-per-node 2 recipes/ppo_glad.py --distributed --paper-scale \\
+        --backend warp --device cuda --out runs/glad_s1
+
 Continue an interrupted run exactly with ``--resume RUN/checkpoints/last.pt`` (``--iterations`` is the
-run's total). Logs: ``RUN/logs/scalars/*.csv`` (or TensorBoard under ``RUN/tb``); plot with
-``recipes/plot_training.py RUN ...``.
+run's total; a distributed run's checkpoint resumes on any number of ranks). Logs:
+``RUN/logs/scalars/*.csv`` (or TensorBoard under ``RUN/tb``); plot with ``recipes/plot_training.py RUN ...``.
 """
 
 from __future__ import annotations
@@ -25,9 +30,11 @@ from glad_rl.modules import ENCODERS
 from glad_rl.training import (
     BACKEND_NAMES,
     LOGGER_NAMES,
+    Distributed,
     PPOConfig,
     TrainConfig,
     build_trainer,
+    init_distributed,
     load_checkpoint,
     small_demo_config,
 )
@@ -56,6 +63,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--init-from", type=str, help="policy checkpoint to start from (stage 2)")
     p.add_argument("--resume", type=str, help="checkpoint of this run to continue exactly")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
+    p.add_argument("--distributed", action="store_true",
+                   help="be one rank of a torchrun launch (torch.distributed: NCCL for cuda, gloo for cpu); "
+                        "--num-envs is per rank, rank 0 logs and checkpoints")
     ppo = p.add_argument_group("PPO (defaults: legged_gym / rsl_rl)")
     for name, typ in PPO_FLAGS.items():
         flag = "--" + name.replace("_", "-")
@@ -70,7 +80,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     """The run's config and whether it is the small demo."""
-    given = {k: v for k, v in vars(args).items() if v is not None and k not in ("paper_scale", "no_progress")}
+    launch_flags = ("paper_scale", "no_progress", "distributed")
+    given = {k: v for k, v in vars(args).items() if v is not None and k not in launch_flags}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
     if given.get("terrain") == "curriculum":
         given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
@@ -104,18 +115,29 @@ def main(argv: list[str] | None = None) -> str:
     signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
     cfg, demo = config_from_args(args)
     cfg.validate()
-    if demo:
-        print(f"Small CPU demo ({cfg.num_envs} envs, {cfg.iterations} iterations, terrain={cfg.terrain}); "
-              "paper scale: --paper-scale --backend warp --device cuda (see this script's docstring).")
-    trainer = build_trainer(cfg)
-    if cfg.resume:
-        trainer.resume(cfg.resume)
-    elif cfg.init_from:
-        trainer.init_from(cfg.init_from)
-    if trainer.logger is not None:
-        trainer.logger.log_hparams({k: str(v) for k, v in cfg.to_dict().items()})
-    status = trainer.train(progress=not args.no_progress)
-    print(f"{status}: {trainer.iteration} iterations, checkpoint {trainer.last_path}")
+    dist = init_distributed(cfg.device) if args.distributed else Distributed()
+    try:
+        if demo and dist.is_main:
+            print(f"Small CPU demo ({cfg.num_envs} envs, {cfg.iterations} iterations, "
+                  f"terrain={cfg.terrain}); paper scale: --paper-scale --backend warp --device cuda "
+                  "(see this script's docstring).")
+        trainer = build_trainer(cfg, dist=dist)
+        if dist.active:
+            # A rank cannot leave mid-iteration (the others would wait in a collective): Ctrl-C and SIGTERM
+            # ask for a stop, and all ranks stop together after the iteration, with a checkpoint.
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                signal.signal(sig, lambda signum, frame: trainer.request_stop())
+        if cfg.resume:
+            trainer.resume(cfg.resume)
+        elif cfg.init_from:
+            trainer.init_from(cfg.init_from)
+        if trainer.logger is not None:
+            trainer.logger.log_hparams({k: str(v) for k, v in cfg.to_dict().items()})
+        status = trainer.train(progress=not args.no_progress)
+        if dist.is_main:
+            print(f"{status}: {trainer.iteration} iterations, checkpoint {trainer.last_path}")
+    finally:
+        dist.close()
     return status
 
 

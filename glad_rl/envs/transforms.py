@@ -6,7 +6,16 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.envs.transforms import Transform
 
-__all__ = ["TerrainCurriculum", "update_levels"]
+__all__ = ["TerrainCurriculum", "level_moves", "update_levels"]
+
+
+def level_moves(distance: torch.Tensor, commanded: torch.Tensor,
+                promote_distance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """legged_gym's decisions (N,) bool: promote (walked farther than ``promote_distance`` m), demote
+    (walked less than half the ``commanded`` distance, and not promoted)."""
+    promote = distance > promote_distance
+    demote = (distance < 0.5 * commanded) & ~promote
+    return promote, demote
 
 
 def update_levels(levels: torch.Tensor, distance: torch.Tensor, commanded: torch.Tensor,
@@ -20,8 +29,7 @@ def update_levels(levels: torch.Tensor, distance: torch.Tensor, commanded: torch
     """
     if num_levels < 1:
         raise ValueError(f"num_levels must be >= 1, got {num_levels}")
-    promote = distance > promote_distance
-    demote = (distance < 0.5 * commanded) & ~promote
+    promote, demote = level_moves(distance, commanded, promote_distance)
     new = (levels + promote.long() - demote.long()).clamp(min=0)
     random_level = torch.randint(0, num_levels, levels.shape, device=gen.device, generator=gen)
     random_level = random_level.to(levels.device)
@@ -35,7 +43,8 @@ class TerrainCurriculum(Transform):
     It records ``episode_distance`` / ``commanded_distance`` / ``terrain_level`` of the last step, and
     before the base env resets, writes the new ``terrain_level`` of the envs being reset into the reset
     input (the env spawns them on that level's tile). ``mean_level`` holds the mean level over envs
-    after the last reset (for logging).
+    after the last reset (for logging); :meth:`pop_move_counts` the promotions / demotions decided
+    since its last call.
 
     Args:
         num_levels: levels (default: the base env's ``scene.num_levels``, paper: 10).
@@ -52,7 +61,15 @@ class TerrainCurriculum(Transform):
         self._gen = torch.Generator()
         self._gen.manual_seed(seed)
         self._last: dict[str, torch.Tensor] | None = None
+        self._moves: torch.Tensor | None = None  # (2,) int64: promotions, demotions since the last pop
         self.mean_level = torch.tensor(float("nan"))
+
+    def pop_move_counts(self) -> torch.Tensor:
+        """``(2,)`` int64 on the levels' device: (promotions, demotions) decided since the last call, then
+        zeroed. Decisions of the rule, so a demotion at level 0 and a promotion past the top count too."""
+        moves = torch.zeros(2, dtype=torch.long) if self._moves is None else self._moves
+        self._moves = None
+        return moves
 
     def _resolve(self) -> tuple[int, float]:
         num_levels, promote = self.num_levels, self.promote_distance
@@ -73,8 +90,11 @@ class TerrainCurriculum(Transform):
         levels = self._last[self.level_key]
         mask = tensordict.get("_reset").reshape(levels.shape).to(torch.bool)
         num_levels, promote = self._resolve()
-        new = update_levels(levels, self._last[self.distance_key], self._last[self.commanded_key], mask,
-                            num_levels, promote, self._gen)
+        distance, commanded = self._last[self.distance_key], self._last[self.commanded_key]
+        new = update_levels(levels, distance, commanded, mask, num_levels, promote, self._gen)
+        promoted, demoted = level_moves(distance, commanded, promote)
+        moves = torch.stack([(promoted & mask).sum(), (demoted & mask).sum()])
+        self._moves = moves if self._moves is None else self._moves + moves
         tensordict.set(self.level_key, new)
         return tensordict
 

@@ -9,6 +9,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
 from glad_rl.training.config import TrainConfig
+from glad_rl.training.distributed import Distributed
 from glad_rl.training.trainer import PPOTrainer
 
 # Where the normalisers write; the actor / critic read these instead of the raw observations.
@@ -25,43 +26,66 @@ def make_logger(cfg: TrainConfig) -> Logger:
     raise ValueError(f"unknown logger {cfg.logger!r}; choose csv or tensorboard")
 
 
-def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None) -> PPOTrainer:
-    """Build the env (unless given), the encoder's actor-critic and the trainer for ``cfg``."""
+def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None,
+                  dist: Distributed | None = None) -> PPOTrainer:
+    """Build the env (unless given), the encoder's actor-critic and the trainer for ``cfg``.
+
+    ``dist``: this process's rank of a data-parallel run (:func:`glad_rl.training.distributed.
+    init_distributed`). Each rank seeds its envs, RNGs and Gumbel draws with ``cfg.seed + rank``, runs
+    ``cfg.num_envs`` envs on its own device, and starts from rank 0's parameters; only rank 0 makes
+    a logger (``logger`` is ignored on the others).
+    """
+    from glad_rl.envs.transforms import TerrainCurriculum
     from glad_rl.modules import make_actor_critic
 
     cfg.validate()
+    dist = Distributed() if dist is None else dist
+    seed = cfg.seed + dist.rank
     # torch.distributions (the Gaussian policy's action samples) only draws from torch's default
     # generator; it is seeded here and its state goes into every checkpoint.
-    torch.manual_seed(cfg.seed)
+    torch.manual_seed(seed)
     if env is None:
-        env = make_training_env(cfg)
+        env = make_training_env(cfg, dist)
     base = env.base_env if isinstance(env, TransformedEnv) else env
     actor, critic = make_actor_critic(
         cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
-        seed=cfg.seed, device=env.device)
+        seed=seed, device=env.device)
     # Generator states that go into checkpoints: the env's (spawns, commands, noise) and the
     # curriculum's (random level after the top one). Both are private attributes of their owners.
     generators = {}
     if isinstance(getattr(base, "_gen", None), torch.Generator):
         generators["env"] = base._gen
+    curriculum = None
     if isinstance(env, TransformedEnv):
         transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
         for i, t in enumerate(transforms):
             if isinstance(getattr(t, "_gen", None), torch.Generator):
                 generators[f"transform{i}"] = t._gen
+            if isinstance(t, TerrainCurriculum):
+                curriculum = t
     levels_owner = base if hasattr(base, "levels") else None
-    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, levels_owner=levels_owner,
-                      logger=make_logger(cfg) if logger is None else logger, generators=generators)
+    if not dist.is_main:
+        logger = None
+    elif logger is None:
+        logger = make_logger(cfg)
+    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, levels_owner=levels_owner, logger=logger,
+                      generators=generators, curriculum=curriculum, dist=dist)
 
 
-def make_training_env(cfg: TrainConfig) -> EnvBase:
-    """``make_env`` for ``cfg``, with the ten-level ``TerrainCurriculum`` on the curriculum layout."""
+def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvBase:
+    """``make_env`` for ``cfg``, with the ten-level ``TerrainCurriculum`` on the curriculum layout.
+
+    With ``dist``, rank r builds on its own device (``cuda:LOCAL_RANK``) with seed ``cfg.seed + r``: its
+    own terrain layout draw, spawns, commands and curriculum draws.
+    """
     from glad_rl.envs import make_env
     from glad_rl.envs.transforms import TerrainCurriculum
 
+    dist = Distributed() if dist is None else dist
+    seed = cfg.seed + dist.rank
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
-                   device=cfg.device, seed=cfg.seed, **cfg.env_overrides)
+                   device=str(dist.device_for(cfg.device)), seed=seed, **cfg.env_overrides)
     if cfg.terrain is None:
-        env = TransformedEnv(env, TerrainCurriculum(seed=cfg.seed))
+        env = TransformedEnv(env, TerrainCurriculum(seed=seed))
     return env

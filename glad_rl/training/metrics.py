@@ -1,9 +1,11 @@
-"""Per-iteration training statistics from a rollout, computed on device with one host sync."""
+"""Per-iteration training statistics from a rollout, computed on device with few host syncs."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
+
+from glad_rl.training.distributed import Distributed
 
 
 class EpisodeTracker:
@@ -18,14 +20,20 @@ class EpisodeTracker:
         self.length.zero_()
 
 
-def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker) -> dict[str, float]:
+def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distributed | None = None,
+                    counts: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
     """Statistics of one rollout ``batch`` (N, T); advances ``episodes`` across it.
 
     Returns (plain floats): ``episode_return`` / ``episode_length`` (mean over episodes that
     finished in this rollout, NaN if none did), ``fall_rate`` (finished episodes that ended in
     a fall), ``reward_per_step``, ``reward_terms/<name>`` (mean per step), ``terrain_level``
-    (mean), ``nan_resets`` (count), ``episodes_finished`` and ``obs_abs_max`` (for the NaN guard).
+    (mean), ``nan_resets`` (count), ``episodes_finished``, ``obs_abs_max`` (for the NaN guard; NaN
+    reads as inf) and each entry of ``counts`` (scalar tensors, summed).
+
+    With ``dist`` (a data-parallel run, every rank with the same N and T) every statistic is over all
+    ranks' envs: sums and counts are summed, per-step means averaged, ``obs_abs_max`` the maximum.
     """
+    dist = Distributed() if dist is None else dist
     nxt = batch.get("next")
     reward = nxt.get("reward").squeeze(-1)  # (N, T)
     done = nxt.get("done").squeeze(-1)
@@ -45,22 +53,36 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker) -> dict[str
         n_fell += (fell[:, t] & d).sum()
         episodes.ret.masked_fill_(d, 0.0)
         episodes.length.masked_fill_(d, 0.0)
-    stats = {"episode_return": ret_sum / n_done, "episode_length": len_sum / n_done,
-             "fall_rate": n_fell / n_done, "episodes_finished": n_done, "reward_per_step": reward.mean()}
+    sums = {"ret_sum": ret_sum, "len_sum": len_sum, "episodes_finished": n_done, "n_fell": n_fell,
+            **(counts or {})}
+    means = {"reward_per_step": reward.mean()}
     terms = nxt.get("reward_terms", None)
     if terms is not None:
         for name, value in terms.items():
-            stats[f"reward_terms/{name}"] = value.float().mean()
+            means[f"reward_terms/{name}"] = value.float().mean()
     for key, name in (("terrain_level", "terrain_level"), ("nan_reset", "nan_resets")):
         value = batch.get(key, None)
         if value is None:
             value = nxt.get(key, None)
         if value is not None:
-            stats[name] = value.float().mean() if name == "terrain_level" else value.float().sum()
-    if "terrain_level" not in stats:
-        stats["terrain_level"] = torch.zeros((), device=reward.device)
+            if name == "terrain_level":
+                means[name] = value.float().mean()
+            else:
+                sums[name] = value.float().sum()
+    if "terrain_level" not in means:
+        means["terrain_level"] = torch.zeros((), device=reward.device)
     obs = [v for k, v in batch.items(True, True) if v.is_floating_point() and k not in ("advantage",)]
-    stats["obs_abs_max"] = torch.stack([v.abs().max() for v in obs]).max()
-    keys = list(stats)
-    values = torch.stack([torch.as_tensor(stats[k], dtype=torch.float32).reshape(()) for k in keys]).tolist()
-    return dict(zip(keys, values, strict=True))
+    obs_abs_max = torch.stack([v.abs().max() for v in obs]).max().float().nan_to_num(nan=float("inf"))
+    keys = [*sums, *means]
+    vec = torch.stack([torch.as_tensor(v, dtype=torch.float32, device=reward.device).reshape(())
+                       for v in [*sums.values(), *means.values()]])
+    vec = dist.sum_(vec)
+    vec[len(sums):] /= dist.world_size
+    values = dict(zip(keys, vec.tolist(), strict=True))
+    values["obs_abs_max"] = dist.max_(obs_abs_max.reshape(1).to(reward.device)).item()
+    ret_sum, len_sum, n_fell = values.pop("ret_sum"), values.pop("len_sum"), values.pop("n_fell")
+    n = values["episodes_finished"]
+    nan = float("nan")
+    ratios = {"episode_return": ret_sum / n if n else nan, "episode_length": len_sum / n if n else nan,
+              "fall_rate": n_fell / n if n else nan}
+    return {**ratios, **values}

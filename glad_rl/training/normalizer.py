@@ -12,13 +12,15 @@ rsl_rl's ``EmpiricalNormalization`` (running mean/variance, ``(x - mean) / (std 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch import nn
+
+Reducer = Callable[[torch.Tensor], torch.Tensor]  # in-place sum over processes, returns its input
 
 
 class _RunningStats(nn.Module):
@@ -31,10 +33,18 @@ class _RunningStats(nn.Module):
         self.register_buffer("count", torch.zeros((), dtype=torch.float64))
 
     @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
+    def update(self, x: torch.Tensor, all_reduce: Reducer | None = None) -> None:
         x = x.reshape(-1, *self.mean.shape).to(self.mean.dtype)
-        n = x.shape[0]
-        batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        if all_reduce is None:
+            n = x.shape[0]
+            batch_mean, batch_var = x.mean(0), x.var(0, unbiased=False)
+        else:  # pooled over every rank's samples: count and sum, then the squares about the pooled mean
+            xd = x.double()
+            head = all_reduce(torch.cat([xd.sum(0).reshape(-1), xd.new_tensor([x.shape[0]])]))
+            n = head[-1]
+            pooled_mean = (head[:-1] / n).reshape(self.mean.shape)
+            batch_var = (all_reduce((xd - pooled_mean).pow(2).sum(0)) / n).to(self.mean.dtype)
+            batch_mean = pooled_mean.to(self.mean.dtype)
         total = self.count + n
         w = (n / total).to(self.mean.dtype)
         delta = batch_mean - self.mean
@@ -74,7 +84,13 @@ class RunningObsNorm(TensorDictModuleBase):
         return tensordict
 
     @torch.no_grad()
-    def update(self, tensordict: TensorDictBase) -> None:
-        """Fold the raw ``in_keys`` of ``tensordict`` (any batch shape) into the statistics."""
+    def update(self, tensordict: TensorDictBase, all_reduce: Reducer | None = None) -> None:
+        """Fold the raw ``in_keys`` of ``tensordict`` (any batch shape) into the statistics.
+
+        ``all_reduce`` (e.g. :meth:`glad_rl.training.distributed.Distributed.sum_`) sums a tensor over
+        the processes of a data-parallel run in place and returns it: then every process folds in the
+        pooled batch of all processes, so the statistics agree everywhere and equal one process's over
+        all the samples (up to float rounding).
+        """
         for key_in, st in zip(self.in_keys, self.stats, strict=True):
-            st.update(tensordict.get(key_in))
+            st.update(tensordict.get(key_in), all_reduce)

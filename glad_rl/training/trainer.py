@@ -26,6 +26,7 @@ from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from glad_rl.training.config import TrainConfig
+from glad_rl.training.distributed import Distributed
 from glad_rl.training.metrics import EpisodeTracker, rollout_metrics
 from glad_rl.training.normalizer import RunningObsNorm
 
@@ -60,13 +61,20 @@ class PPOTrainer:
         generators: extra ``torch.Generator`` s whose state goes into checkpoints (the env's).
         bn_map_key: map key fed to :func:`glad_rl.modules.update_batchnorm_stats` once per
             iteration after the update (None: the actor has no BatchNorm CNN).
+        curriculum: optional :class:`~glad_rl.envs.transforms.TerrainCurriculum` of ``env``; its
+            promotions / demotions per iteration are logged.
+        dist: this process's rank in a data-parallel run (:mod:`.distributed`); default: one process.
+            Every rank builds its own trainer on its own envs; rank 0's parameters are broadcast here.
     """
 
     def __init__(self, cfg: TrainConfig, env: EnvBase, actor: ProbabilisticTensorDictSequential,
                  critic: TensorDictModuleBase, norm_keys: dict, levels_owner=None, logger=None,
-                 generators: dict[str, torch.Generator] | None = None, bn_map_key: str | None = "height_map"):
+                 generators: dict[str, torch.Generator] | None = None, bn_map_key: str | None = "height_map",
+                 curriculum=None, dist: Distributed | None = None):
         cfg.validate()
         self.cfg, self.env, self.logger, self.levels_owner = cfg, env, logger, levels_owner
+        self.curriculum = curriculum
+        self.dist = Distributed() if dist is None else dist
         self.device = env.device
         p = cfg.ppo
         (a_raw, a_norm, a_dim), (c_raw, c_norm, c_dim) = norm_keys["actor"], norm_keys["critic"]
@@ -97,12 +105,35 @@ class PPOTrainer:
         else:
             self.collector = TorchRLRollouts(env, self.policy, p.steps_per_env)
         self.minibatch_rng = torch.Generator(device=self.device)
-        self.minibatch_rng.manual_seed(cfg.seed + 1)
+        self.minibatch_rng.manual_seed(cfg.seed + self.dist.rank + 1)
         self.generators = dict(generators or {})
         self.bn_map_key = bn_map_key
         self.episodes = EpisodeTracker(env.batch_size[0], self.device)
         self.iteration = 0
         self.out = Path(cfg.out)
+        self._stop_requested = False
+        self.sync_replicas()
+
+    # ------------------------------------------------------------------ data parallel
+    def _replicated(self) -> dict[str, torch.Tensor]:
+        """Every tensor that must be identical on all ranks: parameters and buffers of the modules."""
+        named = {}
+        modules = {"actor": self.actor, "critic": self.critic, "actor_norm": self.actor_norm,
+                   "critic_norm": self.critic_norm}
+        for prefix, module in modules.items():
+            for k, v in module.state_dict(keep_vars=True).items():
+                if torch.is_tensor(v):
+                    named[f"{prefix}.{k}"] = v
+        return named
+
+    def sync_replicas(self) -> None:
+        """Copy rank 0's parameters and buffers to every rank (after building or loading weights)."""
+        self.dist.broadcast_(self._replicated().values())
+
+    def request_stop(self) -> None:
+        """Ask the run to stop after the current iteration, saving a checkpoint (safe in a signal
+        handler). The decision is collective: every rank stops when any rank asked."""
+        self._stop_requested = True
 
     # ------------------------------------------------------------------ one iteration
     def compute_loss(self, minibatch: TensorDictBase) -> TensorDictBase:
@@ -116,8 +147,9 @@ class PPOTrainer:
         with torch.no_grad():
             self.gae(batch)
             adv = batch.get("advantage")
-            if p.normalize_advantage:  # over the whole rollout, as rsl_rl does
-                batch.set("advantage", (adv - adv.mean()) / (adv.std() + 1e-8))
+            if p.normalize_advantage:  # over the whole rollout (all ranks'), as rsl_rl does
+                mean, std = self.dist.mean_std(adv)
+                batch.set("advantage", (adv - mean) / (std + 1e-8))
         flat = batch.reshape(-1)
         n = flat.shape[0]
         mb_size = n // p.minibatches
@@ -133,12 +165,19 @@ class PPOTrainer:
                 total = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 kl = gaussian_kl(mb.get(self._dist_keys["loc"]), mb.get(self._dist_keys["scale"]),
                                  self.loss.last_dist).detach()
-                if not bool(torch.isfinite(total)):  # one sync per minibatch, shared with the KL below
+                # One collective and one host sync per minibatch: the mean KL over ranks (so every rank
+                # adapts the lr alike) and whether any rank's loss is non-finite (so all stop together).
+                kl_bad = self.dist.sum_(torch.stack([kl, (~torch.isfinite(total.detach())).to(kl.dtype)]))
+                kl = kl_bad[0] / self.dist.world_size
+                if kl_bad[1].item() > 0:
                     losses = {k: float(v.detach()) for k, v in out.items() if k.startswith("loss")}
-                    raise NonFiniteError(f"non-finite loss at iteration {self.iteration}: {losses}")
+                    raise NonFiniteError(f"non-finite loss at iteration {self.iteration} "
+                                         f"(rank {self.dist.rank}'s losses: {losses})")
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
-                torch.nn.utils.clip_grad_norm_(self.optimizer.param_groups[0]["params"], p.max_grad_norm)
+                params = self.optimizer.param_groups[0]["params"]
+                self.dist.average_gradients_(params)
+                torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
                 self.optimizer.step()
                 if p.adaptive_lr:
                     self.lr_schedule.step(float(kl))
@@ -147,7 +186,10 @@ class PPOTrainer:
                 sums["kl"] = sums.get("kl", 0.0) + kl
                 steps += 1
         del self.loss.last_dist
-        stats = {k: float(v) / steps for k, v in sums.items()}
+        keys = [k for k in sums if k != "kl"]  # the KL is already the mean over ranks
+        means = self.dist.sum_(torch.stack([sums[k] for k in keys])) / self.dist.world_size
+        stats = dict(zip(keys, (means / steps).tolist(), strict=True))
+        stats["kl"] = float(sums["kl"]) / steps
         stats["lr"] = self.lr_schedule.lr
         return stats
 
@@ -159,20 +201,27 @@ class PPOTrainer:
         self.policy.train()
         self.value_net.train()
         batch = self.collector.rollout()
-        metrics = rollout_metrics(batch, self.episodes)
+        counts = {}
+        if self.curriculum is not None:
+            promotions, demotions = self.curriculum.pop_move_counts().to(self.device)
+            counts = {"curriculum_promotions": promotions, "curriculum_demotions": demotions}
+        metrics = rollout_metrics(batch, self.episodes, self.dist, counts)
         if not math.isfinite(metrics["obs_abs_max"]):
             raise NonFiniteError(f"non-finite observation in the rollout of iteration {self.iteration}")
         t1 = time.perf_counter()
         metrics.update(self.update(batch))
         # After the update, so the rollout and every loss pass of this iteration saw the same statistics.
-        self.actor_norm.update(batch)
-        self.critic_norm.update(batch)
+        # A data-parallel run pools every rank's samples, so the replicas' statistics stay identical.
+        reducer = self.dist.sum_ if self.dist.active else None
+        self.actor_norm.update(batch, reducer)
+        self.critic_norm.update(batch, reducer)
         if self.bn_map_key is not None:
-            update_batchnorm_stats(self.actor, batch.get(self.bn_map_key))
+            with self.dist.global_batch_norm(self.actor):
+                update_batchnorm_stats(self.actor, batch.get(self.bn_map_key))
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
         t2 = time.perf_counter()
-        frames = batch.numel()
+        frames = batch.numel() * self.dist.world_size  # the ranks run in step (the update's collectives)
         metrics.update(collect_time_s=t1 - t0, update_time_s=t2 - t1, iteration_time_s=t2 - t0,
                        env_steps_per_s=frames / (t2 - t0))
         self.iteration += 1
@@ -183,14 +232,19 @@ class PPOTrainer:
               on_iteration: Callable[[int, dict], None] | None = None) -> str:
         """Run until ``iterations`` (total, default ``cfg.iterations``) are done.
 
-        Returns ``"done"``, ``"interrupted"`` (Ctrl-C: checkpoint of the last finished iteration
-        written) or ``"nan"`` (nothing written after the failure; the last good checkpoint stays).
+        Returns ``"done"``, ``"interrupted"`` (Ctrl-C in a single process, or :meth:`request_stop`:
+        checkpoint of the last finished iteration written) or ``"nan"`` (nothing written after the
+        failure; the last good checkpoint stays). Ranks of a distributed run return the same status at
+        the same iteration; only rank 0 prints, logs and writes.
         """
         from tqdm import tqdm
 
         total = self.cfg.iterations if iterations is None else iterations
-        bar = tqdm(total=total, initial=self.iteration, disable=not progress, dynamic_ncols=True)
-        boundary = self._snapshot()
+        main = self.dist.is_main
+        bar = tqdm(total=total, initial=self.iteration, disable=not (progress and main), dynamic_ncols=True)
+        # A single process keeps a snapshot of every finished iteration, because Ctrl-C may land anywhere.
+        # Ranks of a distributed run stop only between iterations, together (request_stop), so need none.
+        boundary = None if self.dist.active else self._snapshot()
         try:
             while self.iteration < total:
                 metrics = self.train_iteration()
@@ -198,7 +252,7 @@ class PPOTrainer:
                 bar.update(1)
                 bar.set_postfix(ret=f"{metrics['episode_return']:.2f}", lvl=f"{metrics['terrain_level']:.2f}",
                                 sps=f"{metrics['env_steps_per_s']:.0f}", kl=f"{metrics['kl']:.4f}")
-                if not progress and (self.iteration % 10 == 0 or self.iteration == total):
+                if not progress and main and (self.iteration % 10 == 0 or self.iteration == total):
                     # Without the bar (logs, batch jobs) a line every 10 iterations shows progress.
                     print(f"iter {self.iteration}/{total}  return {metrics['episode_return']:.3f}  "
                           f"ep_len {metrics['episode_length']:.1f}  "
@@ -206,25 +260,41 @@ class PPOTrainer:
                           f"kl {metrics['kl']:.4f}", flush=True)
                 if on_iteration is not None:
                     on_iteration(self.iteration, metrics)
-                if self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total:
+                saved = self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total
+                if saved:
+                    self.dist.check_replicas_equal(self._replicated())
                     self.save(self._snapshot())
                     # Episodes restart at each checkpoint so a resumed run sees exactly this env state.
                     self.restart_episodes()
-                boundary = self._snapshot()
+                if self.dist.any(self._stop_requested):
+                    if not saved:
+                        self.save(self._snapshot())
+                    self._say(f"\ninterrupted: saved the state after iteration {self.iteration} "
+                              f"to {self.last_path}")
+                    bar.close()
+                    return "interrupted"
+                if boundary is not None:
+                    boundary = self._snapshot()
         except KeyboardInterrupt:
-            self.save(boundary)
             bar.close()
+            if boundary is None:  # a rank of a distributed run: the others cannot follow mid-iteration
+                raise
+            self.save(boundary)
             print(f"\ninterrupted: saved the state after iteration {boundary['iteration']} "
                   f"to {self.last_path}")
             return "interrupted"
         except NonFiniteError as err:
             bar.close()
-            print(f"\nstopped: {err}; last good checkpoint: {self.last_path}")
+            self._say(f"\nstopped: {err}; last good checkpoint: {self.last_path}")
             if self.logger is not None:
                 self.logger.log_scalar("nan_stop", 1.0, step=self.iteration)
             return "nan"
         bar.close()
         return "done"
+
+    def _say(self, text: str) -> None:
+        if self.dist.is_main:
+            print(text, flush=True)
 
     def _log(self, metrics: dict[str, float]) -> None:
         if self.logger is None:
@@ -242,29 +312,44 @@ class PPOTrainer:
     def last_path(self) -> Path:
         return self.out / "checkpoints" / "last.pt"
 
+    def _rank_state(self) -> dict:
+        """This rank's own state: RNG streams and curriculum levels (host copies)."""
+        rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
+               "generators": {k: g.get_state() for k, g in self.generators.items()}}
+        if self.device.type == "cuda":
+            rng["torch_cuda"] = torch.cuda.get_rng_state(self.device)
+        levels = None if self.levels_owner is None else self.levels_owner.levels.detach().cpu().clone()
+        return {"rng": rng, "curriculum_levels": levels}
+
     def _snapshot(self) -> dict:
-        """Everything a resumed run needs, cloned to host memory (plain tensors / dicts / str / ints)."""
+        """Everything a resumed run needs, cloned to host memory (plain tensors / dicts / str / ints).
+
+        Collective in a distributed run (rank 0 gathers every rank's :meth:`_rank_state`); the other
+        ranks get only ``{"iteration": ...}``, since only rank 0 writes.
+        """
         def cpu(sd):
             return {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in sd.items()}
 
+        own = self._rank_state()
+        rank_states = self.dist.gather_objects(own)
+        if not self.dist.is_main:
+            return {"iteration": self.iteration}
         opt = self.optimizer.state_dict()
         opt_state = {i: cpu(s) for i, s in opt["state"].items()}
-        rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
-               "generators": {k: g.get_state() for k, g in self.generators.items()}}
-        if torch.cuda.is_available():
-            rng["torch_cuda"] = torch.cuda.get_rng_state_all()
-        levels = None if self.levels_owner is None else self.levels_owner.levels.detach().cpu().clone()
         return {"encoder": self.cfg.encoder, "stage": self.cfg.stage, "iteration": self.iteration,
                 "action_dim": int(self.env.action_spec.shape[-1]),
                 "config": self.cfg.to_dict(), "actor": cpu(self.actor.state_dict()),
                 "critic": cpu(self.critic.state_dict()), "actor_norm": cpu(self.actor_norm.state_dict()),
                 "critic_norm": cpu(self.critic_norm.state_dict()),
                 "optimizer": {"state": opt_state, "param_groups": opt["param_groups"]},
-                "curriculum_levels": levels, "rng": rng}
+                "curriculum_levels": own["curriculum_levels"], "rng": own["rng"],
+                "world_size": self.dist.world_size, "rank_states": rank_states}
 
-    def save(self, snapshot: dict | None = None) -> Path:
-        """Write ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints``."""
+    def save(self, snapshot: dict | None = None) -> Path | None:
+        """Write ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` (rank 0; others: None)."""
         snapshot = self._snapshot() if snapshot is None else snapshot
+        if not self.dist.is_main:
+            return None
         path = save_checkpoint(snapshot, self.out / "checkpoints" / f"iter_{snapshot['iteration']:06d}.pt")
         save_checkpoint(snapshot, self.last_path)
         return path
@@ -279,23 +364,50 @@ class PPOTrainer:
     def init_from(self, path: str) -> None:
         """Start from another run's policy (fresh optimiser, iteration 0, fresh curriculum)."""
         self.load_policy_weights(load_checkpoint(path, encoder=self.cfg.encoder))
+        self.sync_replicas()
 
     def resume(self, path: str) -> None:
-        """Continue the run saved at ``path`` exactly: weights, optimiser, lr, RNGs, curriculum, iteration."""
+        """Continue the run saved at ``path``: weights, optimiser, lr, RNGs, curriculum, iteration.
+
+        Exact when the run had as many ranks as this one (one, or N under torchrun). A checkpoint of N
+        ranks resumes on M: the replicated state (weights, optimiser, lr, normalisers, iteration) is
+        always exact; ranks below min(N, M) continue their own saved RNG streams and curriculum levels;
+        ranks from N on keep the fresh state they were built with (seed + rank, initial levels); saved
+        ranks from M on are dropped.
+        """
         state = load_checkpoint(path, encoder=self.cfg.encoder)
         self.load_policy_weights(state)
         opt = state["optimizer"]
         self.optimizer.load_state_dict({"state": opt["state"], "param_groups": opt["param_groups"]})
-        rng = state["rng"]
+        saved = state.get("rank_states") or [{k: state[k] for k in ("rng", "curriculum_levels")}]
+        if self.dist.is_main and len(saved) != self.dist.world_size:
+            print(f"resuming a {len(saved)}-rank checkpoint on {self.dist.world_size} rank(s): weights, "
+                  "optimiser and normalisers are exact; per-rank RNG streams and curriculum levels are kept "
+                  f"for ranks < {min(len(saved), self.dist.world_size)} only", flush=True)
+        if self.dist.rank < len(saved):
+            self._load_rank_state(saved[self.dist.rank], path)
+        self.iteration = int(state["iteration"])
+        self.sync_replicas()
+        self.restart_episodes()
+
+    def _load_rank_state(self, own: dict, path: str) -> None:
+        rng = own["rng"]
         torch.set_rng_state(rng["torch"])
-        if "torch_cuda" in rng and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(rng["torch_cuda"])
+        cuda_state = rng.get("torch_cuda")
+        if isinstance(cuda_state, list | tuple):  # older checkpoints: every device's state
+            if torch.cuda.is_available():
+                torch.cuda.set_rng_state_all(cuda_state)
+        elif cuda_state is not None and self.device.type == "cuda":
+            torch.cuda.set_rng_state(cuda_state, self.device)
         self.minibatch_rng.set_state(rng["minibatch"])
         for k, g in self.generators.items():
             if k not in rng["generators"]:
                 raise ValueError(f"checkpoint {path!r} has no state for generator {k!r}")
             g.set_state(rng["generators"][k])
-        if self.levels_owner is not None and state["curriculum_levels"] is not None:
-            self.levels_owner.levels = state["curriculum_levels"].to(self.device)
-        self.iteration = int(state["iteration"])
-        self.restart_episodes()
+        levels = own["curriculum_levels"]
+        if self.levels_owner is not None and levels is not None:
+            here = tuple(self.levels_owner.levels.shape)
+            if tuple(levels.shape) != here:
+                raise ValueError(f"checkpoint {path!r} holds curriculum levels of shape "
+                                 f"{tuple(levels.shape)}, this run has {here}")
+            self.levels_owner.levels = levels.to(self.device)
