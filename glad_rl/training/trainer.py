@@ -312,14 +312,20 @@ class PPOTrainer:
     def last_path(self) -> Path:
         return self.out / "checkpoints" / "last.pt"
 
+    def _module_extra_states(self) -> dict[str, dict]:
+        """The modules' non-tensor state by ``"actor." / "critic."`` state-dict key: GLAD's Gumbel
+        generators (per device), which are per rank, not replicated."""
+        return {f"{prefix}.{k}": v for prefix, module in (("actor", self.actor), ("critic", self.critic))
+                for k, v in module.state_dict().items() if k.endswith("_extra_state")}
+
     def _rank_state(self) -> dict:
-        """This rank's own state: RNG streams and curriculum levels (host copies)."""
+        """This rank's own state: RNG streams, Gumbel generators and curriculum levels (host copies)."""
         rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
                "generators": {k: g.get_state() for k, g in self.generators.items()}}
         if self.device.type == "cuda":
             rng["torch_cuda"] = torch.cuda.get_rng_state(self.device)
         levels = None if self.levels_owner is None else self.levels_owner.levels.detach().cpu().clone()
-        return {"rng": rng, "curriculum_levels": levels}
+        return {"rng": rng, "curriculum_levels": levels, "module_extra_state": self._module_extra_states()}
 
     def _snapshot(self) -> dict:
         """Everything a resumed run needs, cloned to host memory (plain tensors / dicts / str / ints).
@@ -354,16 +360,25 @@ class PPOTrainer:
         save_checkpoint(snapshot, self.last_path)
         return path
 
-    def load_policy_weights(self, state: dict) -> None:
-        """Actor, critic and normaliser weights only (``--init-from``: stage 2 from stage 1)."""
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
+    def load_policy_weights(self, state: dict, extra_states: dict[str, dict] | None = None) -> None:
+        """Actor, critic and normaliser weights only (``--init-from``: stage 2 from stage 1).
+
+        ``extra_states`` (see :meth:`_module_extra_states`) replace the checkpoint's (rank 0's) Gumbel
+        generator states: a rank other than 0 keeps its own stream.
+        """
+        sds = {"actor": dict(state["actor"]), "critic": dict(state["critic"])}
+        for key, value in (extra_states or {}).items():
+            prefix, k = key.split(".", 1)
+            sds[prefix][k] = value
+        self.actor.load_state_dict(sds["actor"])
+        self.critic.load_state_dict(sds["critic"])
         self.actor_norm.load_state_dict(state["actor_norm"])
         self.critic_norm.load_state_dict(state["critic_norm"])
 
     def init_from(self, path: str) -> None:
         """Start from another run's policy (fresh optimiser, iteration 0, fresh curriculum)."""
-        self.load_policy_weights(load_checkpoint(path, encoder=self.cfg.encoder))
+        own = None if self.dist.is_main else self._module_extra_states()
+        self.load_policy_weights(load_checkpoint(path, encoder=self.cfg.encoder), own)
         self.sync_replicas()
 
     def resume(self, path: str) -> None:
@@ -371,21 +386,24 @@ class PPOTrainer:
 
         Exact when the run had as many ranks as this one (one, or N under torchrun). A checkpoint of N
         ranks resumes on M: the replicated state (weights, optimiser, lr, normalisers, iteration) is
-        always exact; ranks below min(N, M) continue their own saved RNG streams and curriculum levels;
-        ranks from N on keep the fresh state they were built with (seed + rank, initial levels); saved
-        ranks from M on are dropped.
+        always exact; ranks below min(N, M) continue their own saved RNG streams, Gumbel draws and
+        curriculum levels; ranks from N on keep the fresh ones they were built with (seed + rank,
+        initial levels); saved ranks from M on are dropped.
         """
         state = load_checkpoint(path, encoder=self.cfg.encoder)
-        self.load_policy_weights(state)
+        saved = state.get("rank_states") or [{k: state[k] for k in ("rng", "curriculum_levels")}]
+        own = saved[self.dist.rank] if self.dist.rank < len(saved) else None
+        # A rank without saved state keeps its own fresh Gumbel stream rather than rank 0's.
+        extra = self._module_extra_states() if own is None else own.get("module_extra_state")
+        self.load_policy_weights(state, extra)
         opt = state["optimizer"]
         self.optimizer.load_state_dict({"state": opt["state"], "param_groups": opt["param_groups"]})
-        saved = state.get("rank_states") or [{k: state[k] for k in ("rng", "curriculum_levels")}]
         if self.dist.is_main and len(saved) != self.dist.world_size:
             print(f"resuming a {len(saved)}-rank checkpoint on {self.dist.world_size} rank(s): weights, "
                   "optimiser and normalisers are exact; per-rank RNG streams and curriculum levels are kept "
                   f"for ranks < {min(len(saved), self.dist.world_size)} only", flush=True)
-        if self.dist.rank < len(saved):
-            self._load_rank_state(saved[self.dist.rank], path)
+        if own is not None:
+            self._load_rank_state(own, path)
         self.iteration = int(state["iteration"])
         self.sync_replicas()
         self.restart_episodes()
