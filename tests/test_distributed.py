@@ -184,7 +184,7 @@ def test_two_ranks_statistics_equal_one_rank_with_all_envs(tmp_path):
 def test_init_distributed_needs_torchrun_environment(monkeypatch):
     for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         monkeypatch.delenv(k, raising=False)
-    with pytest.raises(RuntimeError, match="RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR, MASTER_PORT unset"):
+    with pytest.raises(RuntimeError, match="missing RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR, MASTER_PORT"):
         init_distributed("cpu")
     with pytest.raises(ValueError, match="'cuda:1'.*cuda:LOCAL_RANK"):
         Distributed(rank=1, world_size=2, local_rank=1, backend="nccl").device_for("cuda:1")

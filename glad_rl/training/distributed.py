@@ -94,8 +94,9 @@ class Distributed:
         """Mean and unbiased std of ``x`` pooled over every rank's elements (two-pass, float64 sums)."""
         if not self.active:
             return x.mean(), x.std()
-        n = x.numel() * self.world_size
-        mean = self.sum_(x.sum(dtype=torch.float64).reshape(1))[0] / n
+        head = self.sum_(torch.stack([x.sum(dtype=torch.float64),
+                                      torch.tensor(x.numel(), dtype=torch.float64, device=x.device)]))
+        n, mean = head[1], head[0] / head[1]
         m2 = self.sum_((x.double() - mean).pow(2).sum().reshape(1))[0]
         return mean.to(x.dtype), (m2 / (n - 1)).sqrt().to(x.dtype)
 
@@ -182,8 +183,8 @@ def init_distributed(device: str | torch.device) -> Distributed:
     """
     missing = [k for k in TORCHRUN_VARS if k not in os.environ]
     if missing:
-        raise RuntimeError(f"a distributed run needs torchrun's environment, but {', '.join(missing)} "
-                           "unset; launch: torchrun --nproc-per-node N recipes/ppo_glad.py --distributed ...")
+        raise RuntimeError(f"a distributed run needs torchrun's environment; missing {', '.join(missing)}. "
+                           "Launch: torchrun --nproc-per-node N recipes/ppo_glad.py --distributed ...")
     rank, world, local = (int(os.environ[k]) for k in ("RANK", "WORLD_SIZE", "LOCAL_RANK"))
     dev = torch.device(device)
     if dev.type == "cuda":
