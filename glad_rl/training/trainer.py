@@ -167,9 +167,10 @@ class PPOTrainer:
                                  self.loss.last_dist).detach()
                 # One collective and one host sync per minibatch: the mean KL over ranks (so every rank
                 # adapts the lr alike) and whether any rank's loss is non-finite (so all stop together).
-                kl_bad = self.dist.sum_(torch.stack([kl, (~torch.isfinite(total.detach())).to(kl.dtype)]))
-                kl = kl_bad[0] / self.dist.world_size
-                if kl_bad[1].item() > 0:
+                nonfinite = (~torch.isfinite(total.detach())).to(kl.dtype)
+                kl_sum, bad = self.dist.sum_(torch.stack([kl, nonfinite])).tolist()
+                kl = kl_sum / self.dist.world_size
+                if bad > 0:
                     losses = {k: float(v.detach()) for k, v in out.items() if k.startswith("loss")}
                     raise NonFiniteError(f"non-finite loss at iteration {self.iteration} "
                                          f"(rank {self.dist.rank}'s losses: {losses})")
@@ -180,7 +181,7 @@ class PPOTrainer:
                 torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
                 self.optimizer.step()
                 if p.adaptive_lr:
-                    self.lr_schedule.step(float(kl))
+                    self.lr_schedule.step(kl)
                 for k in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction"):
                     sums[k] = sums.get(k, 0.0) + out[k].detach()
                 sums["kl"] = sums.get("kl", 0.0) + kl
@@ -189,7 +190,7 @@ class PPOTrainer:
         keys = [k for k in sums if k != "kl"]  # the KL is already the mean over ranks
         means = self.dist.sum_(torch.stack([sums[k] for k in keys])) / self.dist.world_size
         stats = dict(zip(keys, (means / steps).tolist(), strict=True))
-        stats["kl"] = float(sums["kl"]) / steps
+        stats["kl"] = sums["kl"] / steps
         stats["lr"] = self.lr_schedule.lr
         return stats
 
