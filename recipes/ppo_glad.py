@@ -61,7 +61,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--checkpoint-every", type=int)
     p.add_argument("--logger", choices=LOGGER_NAMES)
     p.add_argument("--init-from", type=str, help="policy checkpoint to start from (stage 2)")
-    p.add_argument("--resume", type=str, help="checkpoint of this run to continue exactly")
+    p.add_argument("--resume", type=str, help="checkpoint of this run to continue (see --exact-resume)")
+    p.add_argument("--exact-resume", action="store_true", default=None,
+                   help="restart all episodes after each checkpoint so --resume continues bit-exactly "
+                        "(default: episodes run on; a resumed run is exact except for fresh episodes)")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.add_argument("--distributed", action="store_true",
                    help="be one rank of a torchrun launch (torch.distributed: NCCL for cuda, gloo for cpu); "

@@ -2,10 +2,12 @@
 
 import importlib
 import importlib.util
+import json
 import re
 import shlex
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -25,12 +27,39 @@ def test_api_doc_python_blocks_run_in_order(tmp_path, monkeypatch, one_torch_thr
         exec(compile(code, f"docs/API.md python block {i}", "exec"), namespace)
 
 
+def _robot_side(tmp_path: Path) -> dict:
+    """What the README's deployment block takes from the robot stack: ``policy.onnx`` in the working
+    directory (an untrained checkpoint, exported) and one set of readings of a G1 standing on flat
+    ground; ``send_pd_targets`` checks what it is sent."""
+    from glad_rl.deploy import export_policy
+    from glad_rl.envs.robots import g1
+    from glad_rl.training import build_trainer, small_demo_config
+
+    trainer = build_trainer(small_demo_config(num_envs=1, out=str(tmp_path / "run")))
+    export_policy(trainer.save(), tmp_path / "policy.onnx")
+    trainer.env.close()
+    grid = np.asarray(json.loads((tmp_path / "policy.json").read_text())["map"]["grid_xy"], np.float32)
+    sent = []
+
+    def send_pd_targets(targets, gains):
+        assert np.asarray(targets).shape == (g1.NUM_JOINTS,) and np.isfinite(targets).all()
+        sent.append(gains)
+
+    return {"base_quat_wxyz": np.array([1.0, 0, 0, 0]), "base_ang_vel_b": np.zeros(3),
+            "joint_pos": np.asarray(g1.STAND_JOINT_POS), "joint_vel": np.zeros(g1.NUM_JOINTS),
+            "vx": 0.5, "yaw_rate": 0.0, "send_pd_targets": send_pd_targets, "sent": sent,
+            "map_33x21x3": np.concatenate((grid, np.full((*grid.shape[:2], 1), -0.75, np.float32)), -1)}
+
+
 def test_readme_python_blocks_run(tmp_path, monkeypatch, one_torch_thread):
     monkeypatch.chdir(tmp_path)
     blocks = _blocks(ROOT / "README.md", "python")
     assert len(blocks) >= 2
     for i, code in enumerate(blocks):
-        exec(compile(code, f"README.md python block {i}", "exec"), {})
+        namespace = _robot_side(tmp_path) if "PolicyRunner" in code else {}
+        exec(compile(code, f"README.md python block {i}", "exec"), namespace)
+        if "PolicyRunner" in code:
+            assert len(namespace["sent"]) == 1  # the block ran one control step
 
 
 def _parser_of(script: str):

@@ -210,11 +210,11 @@ def train_worker(rank: int, world: int, port: int, tmp: Path) -> None:
         res[f"{name}_iteration"] = trainer.iteration
 
     # a: two iterations, a checkpoint after each
-    a = build_trainer(tiny_cfg(tmp / "a", checkpoint_every=1), dist=dist)
+    a = build_trainer(tiny_cfg(tmp / "a", checkpoint_every=1, exact_resume=True), dist=dist)
     res["a_initial"] = policy_state(a)
     run("a", a)
     # b: resume a's first checkpoint on as many ranks: must redo iteration 2 exactly
-    b = build_trainer(tiny_cfg(tmp / "b"), dist=dist)
+    b = build_trainer(tiny_cfg(tmp / "b", exact_resume=True), dist=dist)
     b.resume(str(tmp / "a" / "checkpoints" / "iter_000001.pt"))
     run("b", b)
     # c: only rank 1 asks to stop (a signal on one rank): both stop after that iteration, with a checkpoint

@@ -77,13 +77,13 @@ def test_every_encoder_trains_two_iterations(tmp_path, encoder):
 
 @pytest.mark.slow
 def test_resume_reproduces_uninterrupted_run(tmp_path):
-    full = build_trainer(tiny_cfg(tmp_path / "full", iterations=4))
+    full = build_trainer(tiny_cfg(tmp_path / "full", iterations=4, exact_resume=True))
     logs = []
     full.train(progress=False, on_iteration=lambda i, m: logs.append((i, m["reward_per_step"], m["kl"])))
 
-    first = build_trainer(tiny_cfg(tmp_path / "split", iterations=2))
+    first = build_trainer(tiny_cfg(tmp_path / "split", iterations=2, exact_resume=True))
     first.train(progress=False)
-    resumed = build_trainer(tiny_cfg(tmp_path / "split", iterations=4))
+    resumed = build_trainer(tiny_cfg(tmp_path / "split", iterations=4, exact_resume=True))
     resumed.resume(str(tmp_path / "split" / "checkpoints" / "iter_000002.pt"))
     assert resumed.iteration == 2
     logs_resumed = []

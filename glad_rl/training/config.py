@@ -66,6 +66,12 @@ class TrainConfig:
     seed: int = 42  # paper: one fixed seed for all methods
     out: str = "runs/glad"
     checkpoint_every: int = 500
+    # Restart every episode after each checkpoint, so --resume continues bit-exactly (the env's physics
+    # state is not in the checkpoint). Off by default: the restarts cap episodes at checkpoint_every x
+    # steps_per_env steps and reset all robots at once (seen as a saw-tooth in episode length on the H100
+    # run with checkpoint_every=25); without them a resumed run is exact except that its episodes start
+    # fresh.
+    exact_resume: bool = False
     logger: str = "csv"
     init_from: str | None = None
     resume: str | None = None

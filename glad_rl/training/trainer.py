@@ -265,8 +265,8 @@ class PPOTrainer:
                 if saved:
                     self.dist.check_replicas_equal(self._replicated())
                     self.save(self._snapshot())
-                    # Episodes restart at each checkpoint so a resumed run sees exactly this env state.
-                    self.restart_episodes()
+                    if self.cfg.exact_resume:  # a resumed run then starts from exactly this env state
+                        self.restart_episodes()
                 if self.dist.any(self._stop_requested):
                     if not saved:
                         self.save(self._snapshot())
