@@ -245,7 +245,7 @@ class G1LocomotionEnv(EnvBase):
         out = self._outputs(s, {k: torch.zeros(n, device=dev) for k in self.reward_weights},
                             touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false)
         out.update(done=false, terminated=false, truncated=false)
-        return TensorDict(out, batch_size=self.batch_size)
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -320,13 +320,15 @@ class G1LocomotionEnv(EnvBase):
         out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None])
         out.update(reward=reward, done=(terminated | truncated)[:, None], terminated=terminated[:, None],
                    truncated=truncated[:, None])
-        # Every leaf is already on self.device: no device= here, which would re-cast each leaf.
-        return TensorDict(out, batch_size=self.batch_size)
+        # device= costs ~10 us here; without it torchrl's step re-casts every leaf when it nests this
+        # device-less tensordict under its own ("next"): ~0.2 ms a step at 16 envs.
+        return TensorDict(out, batch_size=self.batch_size, device=self.device)
 
     def _outputs(self, s, terms, touchdown, fell, nan) -> dict:
         out = self._observe(s)
         out.update({
-            "reward_terms": TensorDict({k: v[:, None] for k, v in terms.items()}, batch_size=self.batch_size),
+            "reward_terms": TensorDict({k: v[:, None] for k, v in terms.items()}, batch_size=self.batch_size,
+                                       device=self.device),
             # Copies: on the warp backend these would be views of simulator memory, changing under a
             # caller who keeps the tensordict.
             "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(),
