@@ -1,7 +1,11 @@
+import importlib.util
 import os
+from pathlib import Path
 
 import pytest
 import torch
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # Keep the 2-core CI machine responsive: torch intra-op threads compete with MuJoCo threads.
 os.environ.setdefault("OMP_NUM_THREADS", "2")
@@ -14,3 +18,15 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def load_script():
+    """``load_script("recipes/ppo_glad.py")``: a script of the repository imported as a module by path."""
+    def load(relpath: str):
+        spec = importlib.util.spec_from_file_location(Path(relpath).stem, ROOT / relpath)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

@@ -1,7 +1,5 @@
 """docs/API.md and the README stay true: their python blocks run, their command lines parse."""
 
-import importlib
-import importlib.util
 import json
 import re
 import shlex
@@ -62,19 +60,11 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch, one_torch_thread):
             assert len(namespace["sent"]) == 1  # the block ran one control step
 
 
-def _parser_of(script: str):
-    if script.startswith("recipes/"):
-        return importlib.import_module(script[:-3].replace("/", ".")).parse_args
-    spec = importlib.util.spec_from_file_location("example", ROOT / script)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.parse_args
-
-
-def test_api_doc_command_lines_parse():
+def test_api_doc_command_lines_parse(load_script):
     lines = [line for block in _blocks(ROOT / "docs" / "API.md", "bash") for line in block.splitlines()]
     assert lines
     for line in lines:
         words = shlex.split(line)
         assert words[0] == "python", line
-        _parser_of(words[1])(words[2:])  # argparse exits (SystemExit) on an unknown or malformed flag
+        # argparse exits (SystemExit) on an unknown or malformed flag
+        load_script(words[1]).parse_args(words[2:])

@@ -82,14 +82,8 @@ def test_load_policy_reproduces_trained_actor(trained):
     assert torch.equal(policy.module[0].stats[0].count, trainer.actor_norm.stats[0].count)
 
 
-def test_recipe_resume_takes_the_checkpoint_config(trained):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(
-        "ppo_glad_recipe", Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py")
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+def test_recipe_resume_takes_the_checkpoint_config(trained, load_script):
+    recipe = load_script("recipes/ppo_glad.py")
     _, path = trained
     cfg, demo = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7"]))
     assert not demo and cfg.resume == str(path) and cfg.iterations == 7

@@ -1,7 +1,6 @@
 """examples/glad_in_your_pipeline.py: GLAD inside a foreign TorchRL PPO pipeline (runs end to end, keeps
 PPO's ratio == 1 contract, the foreign env passes torchrl's spec check)."""
 
-import importlib.util
 import math
 import os
 import re
@@ -19,11 +18,8 @@ SCRIPT = Path(__file__).resolve().parents[1] / "examples" / "glad_in_your_pipeli
 
 
 @pytest.fixture(scope="module")
-def example():
-    spec = importlib.util.spec_from_file_location("glad_in_your_pipeline", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def example(load_script):
+    return load_script("examples/glad_in_your_pipeline.py")
 
 
 def test_foreign_env_passes_check_env_specs(example):

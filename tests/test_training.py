@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import signal
 import subprocess
 import sys
@@ -28,13 +27,6 @@ def tiny_cfg(out, **kw):
     return small_demo_config(out=str(out), **{**base, **kw})
 
 
-def load_recipe():
-    spec = importlib.util.spec_from_file_location("ppo_glad_recipe", RECIPE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def params(module):
     return {k: v.clone() for k, v in module.state_dict().items() if torch.is_tensor(v)}
 
@@ -47,9 +39,9 @@ def assert_same_state(a, b, name):
 
 
 @pytest.mark.slow
-def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsys):
+def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsys, load_script):
     monkeypatch.chdir(tmp_path)
-    status = load_recipe().main([])  # exactly the no-flag default
+    status = load_script("recipes/ppo_glad.py").main([])  # exactly the no-flag default
     assert status == "done"
     assert "Small CPU demo" in capsys.readouterr().out
     run = tmp_path / "runs" / "demo"

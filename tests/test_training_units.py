@@ -2,9 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 import torch
 from tensordict import TensorDict
@@ -82,11 +79,8 @@ def test_config_round_trips_through_dict():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 
-def test_recipe_flags_build_typed_config():
-    path = Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py"
-    spec = importlib.util.spec_from_file_location("ppo_glad_recipe", path)
-    recipe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(recipe)
+def test_recipe_flags_build_typed_config(load_script):
+    recipe = load_script("recipes/ppo_glad.py")
     cfg, demo = recipe.config_from_args(recipe.parse_args([]))
     assert demo and cfg.num_envs == 4 and cfg.terrain == "flat" and cfg.backend == "cpu"
     cfg, demo = recipe.config_from_args(recipe.parse_args(
@@ -102,11 +96,8 @@ def test_recipe_flags_build_typed_config():
         recipe.parse_args(["--encoder", "transformer"])
 
 
-def test_plot_training_overlays_runs(tmp_path):
-    path = Path(__file__).resolve().parents[1] / "recipes" / "plot_training.py"
-    spec = importlib.util.spec_from_file_location("plot_training_recipe", path)
-    plot = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(plot)
+def test_plot_training_overlays_runs(tmp_path, load_script):
+    plot = load_script("recipes/plot_training.py")
     for run, offset in (("glad", 0.0), ("ame", -1.0)):
         scalars = tmp_path / run / "logs" / "scalars"
         scalars.mkdir(parents=True)
