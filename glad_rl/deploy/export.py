@@ -25,6 +25,7 @@ from glad_rl.envs.config import EnvConfig, MapConfig
 from glad_rl.envs.elevation_map import map_grid_xy_b
 from glad_rl.envs.observations import PROPRIO_DIM, PROPRIO_LAYOUT
 from glad_rl.envs.robots import g1
+from glad_rl.training.checkpoint import check_format_tag
 
 __all__ = ["SIDECAR_FORMAT", "SIDECAR_VERSION", "INPUT_NAMES", "OUTPUT_NAMES", "OPSET", "ExportResult",
            "example_inputs", "export_onnx", "export_policy", "load_sidecar", "make_session", "onnx_actions",
@@ -212,9 +213,5 @@ def load_sidecar(path: str | os.PathLike) -> dict:
         meta = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"cannot read policy sidecar {str(path)!r}: {err}") from err
-    if not isinstance(meta, dict) or meta.get("format") != SIDECAR_FORMAT:
-        raise ValueError(f"{str(path)!r} is not a glad_rl policy sidecar (no format tag {SIDECAR_FORMAT!r})")
-    if meta.get("version") != SIDECAR_VERSION:
-        raise ValueError(f"{str(path)!r} has sidecar version {meta.get('version')}, this code reads "
-                         f"version {SIDECAR_VERSION}")
+    check_format_tag(meta, SIDECAR_FORMAT, SIDECAR_VERSION, path, "policy sidecar", "sidecar")
     return meta

@@ -14,6 +14,18 @@ REQUIRED_KEYS = ("format", "version", "encoder", "stage", "iteration", "action_d
                  "critic", "actor_norm", "critic_norm", "optimizer", "rng")
 
 
+def check_format_tag(obj, fmt: str, version: int, path: str | os.PathLike, kind: str, short: str) -> None:
+    """ValueError unless ``obj`` is a dict tagged ``format == fmt`` and ``version == version``.
+
+    ``kind`` names the file in "is not a glad_rl {kind}", ``short`` in "has {short} version N".
+    """
+    if not isinstance(obj, dict) or obj.get("format") != fmt:
+        raise ValueError(f"{str(path)!r} is not a glad_rl {kind} (no format tag {fmt!r})")
+    if obj.get("version") != version:
+        raise ValueError(f"{str(path)!r} has {short} version {obj.get('version')}, this code reads version "
+                         f"{version}")
+
+
 def save_checkpoint(state: dict, path: str | os.PathLike) -> Path:
     """Write ``state`` (see :meth:`glad_rl.training.PPOTrainer.state_dict`) atomically to ``path``."""
     path = Path(path)
@@ -40,11 +52,7 @@ def load_checkpoint(path: str | os.PathLike, encoder: str | None = None,
         state = torch.load(path, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, OSError) as err:
         raise ValueError(f"{str(path)!r} is not a glad_rl checkpoint (torch.load failed: {err})") from err
-    if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{str(path)!r} is not a glad_rl checkpoint (no format tag {CHECKPOINT_FORMAT!r})")
-    if state.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"{str(path)!r} has checkpoint version {state.get('version')}, "
-                         f"this code reads version {CHECKPOINT_VERSION}")
+    check_format_tag(state, CHECKPOINT_FORMAT, CHECKPOINT_VERSION, path, "checkpoint", "checkpoint")
     missing = [k for k in REQUIRED_KEYS if k not in state]
     if missing:
         raise ValueError(f"{str(path)!r} is not a complete glad_rl checkpoint: missing {missing}")
