@@ -188,6 +188,35 @@ def test_nan_state_resets_that_env_only():
     assert torch.isfinite(env.backend.qpos).all()
 
 
+def test_step_and_maybe_reset_runs_torch_on_one_thread_and_restores_the_count():
+    env = make_env(num_envs=2, terrain="flat", seed=0)
+    seen = []
+    physics_step, reset_proc = env.backend.step, env._reset_proc_data
+
+    def backend_step(ctrl):
+        seen.append(("physics", torch.get_num_threads()))
+        physics_step(ctrl)
+
+    def reset_proc_data(*args):  # torchrl's merge of the partial reset, outside the env's _reset
+        seen.append(("reset merge", torch.get_num_threads()))
+        return reset_proc(*args)
+
+    td = env.reset()
+    qvel = env.backend.qvel.clone()
+    qvel[0, 0] = float("nan")  # env 0 diverges in the step, so the step ends with a partial reset
+    env.backend.set_state(torch.tensor([True, False]), env.backend.qpos, qvel)
+    env.backend.step, env._reset_proc_data = backend_step, reset_proc_data
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        td["action"] = torch.zeros(2, 29)
+        _, td = env.step_and_maybe_reset(td)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+    assert seen == [("physics", 1), ("reset merge", 1)]
+
+
 def test_reward_terms_sum_to_reward():
     env = make_env(num_envs=2, terrain="flat", seed=0)
     td = env.reset()

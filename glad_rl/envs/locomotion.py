@@ -9,7 +9,6 @@ and Warp backends share it.
 from __future__ import annotations
 
 import math
-from contextlib import contextmanager
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -26,6 +25,7 @@ from glad_rl.envs.rewards import RewardInputs, compute_reward_terms
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
 from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
+from glad_rl.envs.threads import single_threaded_torch
 
 __all__ = ["G1LocomotionEnv", "make_env", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM"]
 
@@ -198,26 +198,14 @@ class G1LocomotionEnv(EnvBase):
         lane = torch.where(self.scene.directional[self.types], yaw, float("nan"))
         self.commands.lane_heading = torch.where(mask, lane, self.commands.lane_heading)
 
-    @contextmanager
-    def _single_threaded_torch(self):
-        """On CPU, run the env's torch ops on one intra-op thread and restore the setting after.
-
-        The ops are small (N x 693 map points) and gain nothing from threads, while torch's OpenMP
-        workers spin after each parallel op and steal the cores ``mujoco.rollout`` steps on: measured
-        at 16 envs on 2 cores, ``backend.step`` took ~30% longer with 2 torch threads than with 1.
-        """
-        if self.device.type != "cpu":
-            yield
-            return
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            yield
-        finally:
-            torch.set_num_threads(threads)
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        """torchrl's ``step_and_maybe_reset`` with its bookkeeping, not only ``_step``/``_reset``, on one
+        CPU thread (:func:`~glad_rl.envs.threads.single_threaded_torch`)."""
+        with single_threaded_torch(self.device):
+            return super().step_and_maybe_reset(tensordict)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        with self._single_threaded_torch():
+        with single_threaded_torch(self.device):
             return self._reset_envs(tensordict)
 
     def _reset_envs(self, tensordict: TensorDictBase | None) -> TensorDictBase:
@@ -249,7 +237,7 @@ class G1LocomotionEnv(EnvBase):
 
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        with self._single_threaded_torch():
+        with single_threaded_torch(self.device):
             return self._step_envs(tensordict)
 
     def _step_envs(self, tensordict: TensorDictBase) -> TensorDictBase:
