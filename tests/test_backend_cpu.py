@@ -47,6 +47,34 @@ def test_protocol_and_parity_with_mj_step(model):
     b.close()
 
 
+def test_push_through_set_qvel_steps_like_set_state(model):
+    """set_qvel writes only the masked envs' velocities, recomputes nothing, and the next step matches a
+    push through set_state (rollout starts every policy step from the state alone; set_state here
+    re-writes qpos through its float32 view, hence a tolerance, not equality)."""
+    n = 3
+    mask = torch.tensor([True, False, True])
+    pushed = []
+    for how in ("set_qvel", "set_state"):
+        b = make_backend("cpu", model, n, 2, nthread=1)
+        b.set_state(torch.ones(n, dtype=torch.bool), _stand(n, model.nq), torch.zeros(n, model.nv))
+        b.step(torch.zeros(n, 29))
+        qvel = b.qvel.clone()
+        qvel[:, 0] += 1.0
+        sensors, untouched = b.sensordata.clone(), b.qvel[1].clone()
+        if how == "set_qvel":
+            b.set_qvel(mask, qvel)
+            assert torch.equal(b.sensordata, sensors) and torch.equal(b.qvel[1], untouched)
+            assert torch.equal(b.qvel[mask], qvel[mask])
+        else:
+            b.set_state(mask, b.qpos, qvel)
+        b.step(torch.zeros(n, 29))
+        pushed.append((b.qpos.clone(), b.qvel.clone()))
+        b.close()
+    torch.testing.assert_close(pushed[0][0], pushed[1][0], atol=1e-5, rtol=0)
+    torch.testing.assert_close(pushed[0][1], pushed[1][1], atol=1e-4, rtol=0)
+    assert (pushed[0][1][mask, 0] - pushed[0][1][1, 0]).abs().min() > 0.5  # the push took
+
+
 def test_set_state_touches_only_masked_envs(model):
     n = 4
     b = make_backend("cpu", model, n, 2)

@@ -130,15 +130,18 @@ def test_partial_set_state_parity_and_isolation(backends):
         _assert_close(warp, cpu, f"step {k} after partial reset")
 
 
-def test_push_through_set_state_parity(backends):
-    """A push is a change of base velocity through set_state: both backends respond the same."""
+def test_push_through_set_qvel_parity(backends):
+    """A push is a change of base velocity through set_qvel (no forward pass): both backends respond the same."""
     warp, cpu = backends
     gen = _reset_both(backends, seed=2)
     mask = torch.tensor([False, True, True, False])
     qpos, qvel = cpu.qpos.double().clone(), cpu.qvel.double().clone()
     qvel[:, 0:2] += torch.tensor([1.0, -0.5], dtype=torch.float64)
+    sensors = warp.sensordata.clone()
     for b in backends:
-        b.set_state(mask, qpos, qvel)
+        b.set_qvel(mask, qvel)
+    assert torch.equal(warp.sensordata, sensors)  # nothing recomputed until the next step
+    assert torch.allclose(warp.qvel, torch.where(mask[:, None], qvel, cpu.qvel.double()).float(), atol=1e-6)
     for _ in range(3):
         ctrl = _random_ctrl(gen)
         for b in backends:

@@ -69,7 +69,7 @@ class Randomizer:
         kick = _uniform((n, 2), -c.push_vel_xy, c.push_vel_xy, gen, self.device)
         qvel = self.backend.qvel.clone()
         qvel[:, :2] = qvel[:, :2] + kick
-        self.backend.set_state(due, self.backend.qpos, qvel)
+        self.backend.set_qvel(due, qvel)  # no forward pass: the next step's first substep runs one
         self.push_time_left = torch.where(due, c.push_interval_s, self.push_time_left)
 
     def proprio_noise(self, shape, gen: torch.Generator) -> torch.Tensor:

@@ -65,8 +65,16 @@ class PhysicsBackend(Protocol):
 
         ``qpos`` (num_envs, nq) and ``qvel`` (num_envs, nv) rows of other envs are ignored.
         Masked envs get zero ctrl and warm start, and derived quantities (sensors, poses) are
-        recomputed (``mj_forward``) so :attr:`sensordata` is valid right away. Used for resets
-        and for pushes (a change of base velocity).
+        recomputed (``mj_forward``) so :attr:`sensordata` is valid right away. Used for resets.
+        """
+        ...
+
+    def set_qvel(self, env_mask: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite only the generalised velocities ``qvel`` (num_envs, nv) of envs where ``env_mask`` is set.
+
+        Nothing is recomputed and ctrl, warm start, time and sensors stay as they are: the next
+        :meth:`step` starts from the new velocities (its first substep runs the forward pass). Used for
+        pushes, which need no extra physics pass of their own.
         """
         ...
 

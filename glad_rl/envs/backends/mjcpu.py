@@ -126,12 +126,16 @@ class MujocoCpuBackend:
         self._sensordata[:] = self._sensor_out[:, -1]
         self._refresh_tensors()
 
-    def set_state(self, env_mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
-        """Overwrite masked envs' qpos/qvel, zero their time/act, and recompute their sensors."""
+    def _masked_rows(self, env_mask: torch.Tensor) -> np.ndarray:
+        """Indices of the envs set in ``env_mask`` (num_envs,)."""
         mask = env_mask.detach().to("cpu").numpy().astype(bool).reshape(-1)
         if mask.shape != (self.num_envs,):
             raise ValueError(f"env_mask must have shape ({self.num_envs},), got {tuple(env_mask.shape)}")
-        idx = np.flatnonzero(mask)
+        return np.flatnonzero(mask)
+
+    def set_state(self, env_mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite masked envs' qpos/qvel, zero their time/act, and recompute their sensors."""
+        idx = self._masked_rows(env_mask)
         if idx.size == 0:
             return
         qpos_np = qpos.detach().to("cpu", torch.float64).numpy()
@@ -140,6 +144,14 @@ class MujocoCpuBackend:
         self._state[idx, self._qpos_sl] = qpos_np[idx]
         self._state[idx, self._qvel_sl] = qvel_np[idx]
         self._forward_into(idx)
+        self._refresh_tensors()
+
+    def set_qvel(self, env_mask: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite masked envs' qvel (num_envs, nv) only; sensors catch up at the next :meth:`step`."""
+        idx = self._masked_rows(env_mask)
+        if idx.size == 0:
+            return
+        self._state[idx, self._qvel_sl] = qvel.detach().to("cpu", torch.float64).numpy()[idx]
         self._refresh_tensors()
 
     def _forward_into(self, idx: np.ndarray) -> None:

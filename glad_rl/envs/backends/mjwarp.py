@@ -243,14 +243,10 @@ class MujocoWarpBackend:
         keep those of their last step, exactly as with ``mj_forward`` on the masked ``MjData`` only.
         No host round trip: masked writes are ``torch.where`` on the views.
         """
-        n = self.num_envs
-        if env_mask.shape != (n,) or env_mask.dtype != torch.bool:
-            raise ValueError(f"env_mask must be a ({n},) bool tensor, got {tuple(env_mask.shape)} "
-                             f"{env_mask.dtype}")
+        mask = self._check_mask(env_mask)
         if qpos.shape != self._qpos.shape or qvel.shape != self._qvel.shape:
             raise ValueError(f"qpos/qvel must have shapes {tuple(self._qpos.shape)} / "
                              f"{tuple(self._qvel.shape)}, got {tuple(qpos.shape)} / {tuple(qvel.shape)}")
-        mask = env_mask.to(self.device).unsqueeze(1)
         self._qpos.copy_(torch.where(mask, qpos.to(self._qpos), self._qpos))
         self._qvel.copy_(torch.where(mask, qvel.to(self._qvel), self._qvel))
         self._ctrl.masked_fill_(mask, 0.0)
@@ -259,6 +255,21 @@ class MujocoWarpBackend:
         kept = self._sensordata.clone()
         self._run(self._forward)
         self._sensordata.copy_(torch.where(mask, self._sensordata, kept))
+
+    def set_qvel(self, env_mask: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite qvel (num_envs, nv) where ``env_mask`` is set; no forward pass, no host sync."""
+        mask = self._check_mask(env_mask)
+        if qvel.shape != self._qvel.shape:
+            raise ValueError(f"qvel must have shape {tuple(self._qvel.shape)}, got {tuple(qvel.shape)}")
+        self._qvel.copy_(torch.where(mask, qvel.to(self._qvel), self._qvel))
+
+    def _check_mask(self, env_mask: torch.Tensor) -> torch.Tensor:
+        """``env_mask`` (num_envs,) bool as a (num_envs, 1) column on the device."""
+        n = self.num_envs
+        if env_mask.shape != (n,) or env_mask.dtype != torch.bool:
+            raise ValueError(f"env_mask must be a ({n},) bool tensor, got {tuple(env_mask.shape)} "
+                             f"{env_mask.dtype}")
+        return env_mask.to(self.device).unsqueeze(1)
 
     # -- per-env physical parameters ---------------------------------------------------------------
     def set_friction(self, friction: torch.Tensor) -> None:
