@@ -6,7 +6,8 @@ Both sides step the same compiled model (G1 + terrain of ``--terrain``) with the
 policy step on ``--threads`` rollout threads. The env side calls ``env.step_and_maybe_reset`` with a
 fixed random action; the raw side replays the very states and ctrls that env run stepped, calling only
 ``Rollout.rollout`` on preallocated arrays. Runs alternate (``--repeats``), medians are reported, and
-the share of env wall time spent in ``backend.step`` is printed as a load-independent cross-check.
+the share of env wall time spent in ``backend.step`` is printed as a load-independent cross-check, with
+the env's own cost per step measured with the physics replayed from the recording (``overhead``).
 Prints a table and writes ``env_cpu.json`` to ``--out``.
 """
 
@@ -28,26 +29,30 @@ from glad_rl.envs import make_env
 
 
 def record_env_inputs(num_envs: int, steps: int, terrain, stage: int, threads: int
-                      ) -> tuple[mujoco.MjModel, int, list[np.ndarray], list[np.ndarray]]:
-    """Run the env once and record, per policy step, the physics state and ctrl its backend stepped.
+                      ) -> tuple[mujoco.MjModel, int, list[np.ndarray], list[np.ndarray], list[tuple]]:
+    """Run the env once and record, per policy step, the physics state and ctrl its backend stepped,
+    and the (state, sensordata) it ended in.
 
     The raw side then replays exactly these rollouts, so both sides do the same physics work (a fallen
     robot has more contacts than a standing one, so timing raw stepping from other states would not
-    compare like with like). Reads the CPU backend's state array (``_state``) for that purpose.
+    compare like with like); the end states let :func:`bench_env_overhead` replay the physics. Reads the
+    CPU backend's arrays (``_state``, ``_sensordata``) for that purpose.
     """
     env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, seed=0, nthread=threads)
     backend = env.backend
-    states, ctrls = [], []
+    states, ctrls, ends = [], [], []
     step = backend.step
 
     def recording_step(ctrl):
         states.append(backend._state.copy())
         ctrls.append(np.repeat(ctrl.double().numpy()[:, None, :], backend.substeps, axis=1))
         step(ctrl)
+        ends.append((backend._state.copy(), backend._sensordata.copy()))
 
     backend.step = recording_step
     _run_env(env, steps, warmup=0)
-    return backend.model, backend.substeps, states, ctrls
+    env.close()
+    return backend.model, backend.substeps, states, ctrls, ends
 
 
 def bench_raw(model: mujoco.MjModel, substeps: int, states: list[np.ndarray], ctrls: list[np.ndarray],
@@ -103,6 +108,32 @@ def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, devi
     return rate, spent[0] * rate / (steps * num_envs)
 
 
+def bench_env_overhead(num_envs: int, steps: int, terrain, stage: int, threads: int, ends: list[tuple],
+                       compile_math: bool = False) -> float:
+    """ms per ``step_and_maybe_reset`` of everything but the physics: the recorded env run again with
+    ``backend.step`` replaced by copying in the recorded end state. Terminations follow the replayed
+    states, so the resets come at the same steps as in the recorded run."""
+    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, seed=0, nthread=threads,
+                   compile_math=compile_math)
+    backend = env.backend
+    if compile_math:  # pay the compile outside the timing
+        _run_env(env, 5, warmup=0)
+    replay = iter(ends)
+    no_divergence = torch.zeros(num_envs, dtype=torch.bool)
+
+    def replayed_step(ctrl):
+        state, sensors = next(replay)
+        backend._state[:] = state
+        backend._sensordata[:] = sensors
+        backend._diverged = no_divergence
+        backend._refresh_tensors()
+
+    backend.step = replayed_step
+    rate = _run_env(env, steps, warmup=0)
+    env.close()
+    return 1e3 * num_envs / rate
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--num-envs", type=int, nargs="+", default=[16, 64])
@@ -118,24 +149,28 @@ def main(argv: list[str] | None = None) -> None:
     terrain = None if a.terrain == "layout" else a.terrain
     rows = []
     for n in a.num_envs:
-        model, substeps, states, ctrls = record_env_inputs(n, a.steps, terrain, a.stage, a.threads)
-        raws, envs, shares = [], [], []
+        model, substeps, states, ctrls, ends = record_env_inputs(n, a.steps, terrain, a.stage, a.threads)
+        raws, envs, shares, overheads = [], [], [], []
         for _ in range(a.repeats):  # alternate the two sides so load changes hit both alike
             raws.append(bench_raw(model, substeps, states, ctrls, min(a.threads, n)))
             rate, share = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device, a.compile_math)
             envs.append(rate)
             shares.append(share)
+            overheads.append(bench_env_overhead(n, a.steps, terrain, a.stage, a.threads, ends,
+                                                a.compile_math))
         raw, env = float(np.median(raws)), float(np.median(envs))
         rows.append({"num_envs": n, "raw_policy_steps_per_s": raw, "env_steps_per_s": env,
                      "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw,
-                     "env_physics_share": float(np.median(shares)), "raw_runs": raws, "env_runs": envs})
+                     "env_physics_share": float(np.median(shares)),
+                     "env_overhead_ms_per_step": float(np.median(overheads)),
+                     "raw_runs": raws, "env_runs": envs, "overhead_runs_ms": overheads})
     print(f"terrain={a.terrain} stage={a.stage} substeps={substeps} threads={a.threads} device={a.device} "
           f"compile_math={a.compile_math}")
     print(f"{'envs':>6} {'raw rollout (steps/s)':>22} {'env (steps/s)':>14} {'ratio':>6} "
-          f"{'physics share':>14}")
+          f"{'physics share':>14} {'overhead ms/step':>17}")
     for r in rows:
         print(f"{r['num_envs']:>6} {r['raw_policy_steps_per_s']:>22.0f} {r['env_steps_per_s']:>14.0f} "
-              f"{r['ratio']:>6.2f} {r['env_physics_share']:>14.2f}")
+              f"{r['ratio']:>6.2f} {r['env_physics_share']:>14.2f} {r['env_overhead_ms_per_step']:>17.2f}")
     if a.out:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)

@@ -131,7 +131,7 @@ def test_partial_set_state_parity_and_isolation(backends):
 
 
 def test_push_through_set_qvel_parity(backends):
-    """A push is a change of base velocity through set_qvel (no forward pass): both backends respond the same."""
+    """A push is a change of base velocity through set_qvel (no forward pass); both backends respond alike."""
     warp, cpu = backends
     gen = _reset_both(backends, seed=2)
     mask = torch.tensor([False, True, True, False])

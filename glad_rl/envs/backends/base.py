@@ -70,7 +70,7 @@ class PhysicsBackend(Protocol):
         ...
 
     def set_qvel(self, env_mask: torch.Tensor, qvel: torch.Tensor) -> None:
-        """Overwrite only the generalised velocities ``qvel`` (num_envs, nv) of envs where ``env_mask`` is set.
+        """Overwrite only the velocities ``qvel`` (num_envs, nv) of envs where ``env_mask`` is set.
 
         Nothing is recomputed and ctrl, warm start, time and sensors stay as they are: the next
         :meth:`step` starts from the new velocities (its first substep runs the forward pass). Used for
