@@ -65,6 +65,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--exact-resume", action="store_true", default=None,
                    help="restart all episodes after each checkpoint so --resume continues bit-exactly "
                         "(default: episodes run on; a resumed run is exact except for fresh episodes)")
+    p.add_argument("--compile-math", action="store_true", default=None,
+                   help="torch.compile the env's step math (EnvConfig.compile_math): +5-7%% env steps/s "
+                        "measured on an H200, a few seconds of compile before the first step")
     p.add_argument("--no-progress", action="store_true", help="no tqdm progress bar")
     p.add_argument("--distributed", action="store_true",
                    help="be one rank of a torchrun launch (torch.distributed: NCCL for cuda, gloo for cpu); "
@@ -86,6 +89,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     launch_flags = ("paper_scale", "no_progress", "distributed")
     given = {k: v for k, v in vars(args).items() if v is not None and k not in launch_flags}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
+    env_given = {"compile_math": True} if given.pop("compile_math", None) else {}  # a speed knob, resumable
     if given.get("terrain") == "curriculum":
         given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
     if args.resume is not None:
@@ -99,12 +103,14 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
             if k in given:
                 setattr(cfg, k, given[k])
         cfg.resume, cfg.init_from = args.resume, None
+        cfg.env_overrides = {**cfg.env_overrides, **env_given}
         return cfg, False
     demo = not args.paper_scale
     cfg = small_demo_config() if demo else TrainConfig()
     for k, v in given.items():
         setattr(cfg, k, v)
     cfg.ppo = dataclasses.replace(cfg.ppo, **ppo_given)
+    cfg.env_overrides = {**cfg.env_overrides, **env_given}
     return cfg, demo
 
 

@@ -88,6 +88,8 @@ def test_recipe_resume_takes_the_checkpoint_config(trained, load_script):
     cfg, demo = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7"]))
     assert not demo and cfg.resume == str(path) and cfg.iterations == 7
     assert cfg.num_envs == 2 and cfg.ppo.steps_per_env == 4 and cfg.terrain == "flat"
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--compile-math"]))
+    assert cfg.env_overrides["compile_math"] is True  # a speed knob: may change on resume
     with pytest.raises(ValueError, match="--num-envs 8 conflicts"):
         recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--num-envs", "8"]))
     with pytest.raises(ValueError, match="'ame'"):

@@ -92,6 +92,9 @@ def test_recipe_flags_build_typed_config(load_script):
     assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--stage", "2", "--terrain", "curriculum"]))
     assert cfg.stage == 2 and cfg.terrain is None and cfg.num_envs == 4
+    assert "compile_math" not in cfg.env_overrides
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--compile-math"]))
+    assert cfg.env_overrides == {"compile_math": True}
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
 
