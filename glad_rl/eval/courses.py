@@ -29,7 +29,6 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
 from glad_rl.envs.rotations import yaw_from_quat
-from glad_rl.envs.threads import single_threaded_torch
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics
 from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.eval.tables import CourseRun
@@ -180,23 +179,22 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
 
     env.set_seed(seed)  # same initial states and randomisation for every policy run with this seed
     td = env.reset()
-    with single_threaded_torch(device):  # policy + env on one thread: the CPU physics threads get the cores
-        for done_steps in range(1, steps + 1):
-            if hole_fraction > 0:
-                holed, valid = inject_map_holes(td.get(map_key), hole_fraction, holes_gen)
-                td.set(map_key, fill_map_holes(holed, valid))
-            with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
-                td = policy.module(td)
-            if probe is not None and (td.get("touchdown").any(-1) & active).any():
-                _record(recorded, probe, td, env, active)
-            td_step, td = env.step_and_maybe_reset(td)
-            _judge(td_step.get("next"), finish_x, active, success, cause)
+    for done_steps in range(1, steps + 1):
+        if hole_fraction > 0:
+            holed, valid = inject_map_holes(td.get(map_key), hole_fraction, holes_gen)
+            td.set(map_key, fill_map_holes(holed, valid))
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            td = policy.module(td)
+        if probe is not None and (td.get("touchdown").any(-1) & active).any():
+            _record(recorded, probe, td, env, active)
+        td_step, td = env.step_and_maybe_reset(td)
+        _judge(td_step.get("next"), finish_x, active, success, cause)
+        if progress is not None:
+            progress(1)
+        if not active.any():
             if progress is not None:
-                progress(1)
-            if not active.any():
-                if progress is not None:
-                    progress(steps - done_steps)  # every robot decided: skip the rest of the limit
-                break
+                progress(steps - done_steps)  # every robot decided: skip the rest of the limit
+            break
     cause[active] = FAILURE_CAUSES.index("time_limit")
     counts = {c: int((cause == i).sum()) for i, c in enumerate(FAILURE_CAUSES)}
     metrics = {m: torch.cat(v).cpu().numpy() if v else np.zeros(0) for m, v in recorded.items()}

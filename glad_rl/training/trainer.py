@@ -22,7 +22,6 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from glad_rl.collectors import RolloutCollector, TorchRLRollouts
-from glad_rl.envs.threads import single_threaded_torch
 from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
@@ -202,8 +201,7 @@ class PPOTrainer:
         # and BatchNorm always normalises with running statistics, so the first PPO ratio is 1).
         self.policy.train()
         self.value_net.train()
-        with single_threaded_torch(self.device):  # the policy and torchrl's bookkeeping too, not only the env
-            batch = self.collector.rollout()
+        batch = self.collector.rollout()
         counts = {}
         if self.curriculum is not None:
             promotions, demotions = self.curriculum.pop_move_counts().to(self.device)
