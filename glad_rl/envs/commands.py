@@ -1,6 +1,8 @@
 """Velocity commands: vx ~ U(vx_range), vy = 0, yaw rate from a heading controller (paper).
 
-Pure batched torch on the env's device; all draws from the env's ``torch.Generator``.
+Pure batched torch on the env's device. The uniform draws come from :meth:`VelocityCommand.draw` (the
+env's ``torch.Generator``) and are passed in, so the update itself has no generator and can be fused by
+``torch.compile`` with the rest of the env's step.
 """
 
 from __future__ import annotations
@@ -32,27 +34,34 @@ class VelocityCommand:
         fixed = cfg.fixed_command
         self._fixed = None if fixed is None else torch.tensor(fixed, dtype=torch.float32, device=device)
 
-    def resample(self, mask: torch.Tensor, gen: torch.Generator) -> None:
-        """New commands where ``mask`` (N,) is set (branch-free: draws for all envs, keeps the masked)."""
-        n, dev = mask.shape[0], mask.device
+    def draw(self, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+        """A resample's worth of draws for every env: vx (N,) m/s and heading (N,) rad."""
+        n, dev = self.command.shape[0], self.command.device
         lo, hi = self.cfg.vx_range
         vx = lo + (hi - lo) * torch.rand(n, device=dev, generator=gen)
         h_lo, h_hi = self.cfg.heading_range
         heading = h_lo + (h_hi - h_lo) * torch.rand(n, device=dev, generator=gen)
-        if self._fixed is not None:
-            self.command = torch.where(mask[:, None], self._fixed.expand(n, 3), self.command)
-        else:
-            self.command[:, 0] = torch.where(mask, vx, self.command[:, 0])
-            self.command[:, 1] = torch.where(mask, 0.0, self.command[:, 1])
-            heading = torch.where(torch.isnan(self.lane_heading), heading, self.lane_heading)
-            self.heading = torch.where(mask, heading, self.heading)
-        self.time_left = torch.where(mask, self.cfg.resample_s, self.time_left)
+        return vx, heading
 
-    def update(self, base_yaw: torch.Tensor, dt: float, gen: torch.Generator) -> None:
-        """Advance by ``dt`` s: resample expired commands and recompute the heading-controlled yaw rate."""
+    def resample(self, mask: torch.Tensor, draws: tuple[torch.Tensor, torch.Tensor]) -> None:
+        """New commands where ``mask`` (N,) is set, from ``draws`` = :meth:`draw` (branch-free: drawn for
+        all envs, kept where masked, so the draws do not depend on which envs resample)."""
+        vx, heading = draws
+        self.time_left = torch.where(mask, self.cfg.resample_s, self.time_left)
+        if self._fixed is not None:
+            self.command = torch.where(mask[:, None], self._fixed, self.command)
+            return
+        heading = torch.where(torch.isnan(self.lane_heading), heading, self.lane_heading)
+        self.heading = torch.where(mask, heading, self.heading)
+        vxy = torch.where(mask[:, None], torch.stack((vx, torch.zeros_like(vx)), -1), self.command[:, :2])
+        self.command = torch.cat((vxy, self.command[:, 2:]), dim=-1)
+
+    def update(self, base_yaw: torch.Tensor, dt: float, draws: tuple[torch.Tensor, torch.Tensor]) -> None:
+        """Advance by ``dt`` s: resample expired commands (from ``draws`` = :meth:`draw`) and recompute the
+        heading-controlled yaw rate toward ``heading`` for bases at ``base_yaw`` (N,) rad."""
         self.time_left = self.time_left - dt
-        self.resample(self.time_left <= 0.0, gen)
+        self.resample(self.time_left <= 0.0, draws)
         if self._fixed is None:
-            err = wrap_to_pi(self.heading - base_yaw)
             lim = self.cfg.yaw_rate_limit
-            self.command[:, 2] = (self.cfg.heading_stiffness * err).clamp(-lim, lim)
+            yaw_rate = (self.cfg.heading_stiffness * wrap_to_pi(self.heading - base_yaw)).clamp(-lim, lim)
+            self.command = torch.cat((self.command[:, :2], yaw_rate[:, None]), dim=-1)

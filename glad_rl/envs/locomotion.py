@@ -74,11 +74,11 @@ class G1LocomotionEnv(EnvBase):
         self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
-        # The pure tensor functions of a step, optionally fused by torch.compile (``cfg.compile_math``).
+        # The tensor math of a step and of a reset (everything after the physics and the random draws),
+        # each optionally fused into one graph by torch.compile (``cfg.compile_math``).
         compiled = (lambda f: torch.compile(f, dynamic=False)) if cfg.compile_math else (lambda f: f)
-        self._state_fn = compiled(self._state_from_physics)
-        self._map_fn = compiled(self.map.__call__)
-        self._reward_fn = compiled(compute_reward_terms)
+        self._step_fn = compiled(self._step_math)
+        self._reset_fn = compiled(self._reset_math)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
@@ -141,9 +141,6 @@ class G1LocomotionEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
     # -- physics state -> quantities ---------------------------------------------------------------------
-    def _read_state(self) -> dict[str, torch.Tensor]:
-        return self._state_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata)
-
     def _state_from_physics(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor
                             ) -> dict[str, torch.Tensor]:
         n, lay = self.num_envs, self._layout
@@ -161,18 +158,23 @@ class G1LocomotionEnv(EnvBase):
             "fatal_contact": (sens[:, lay.fatal_contact] > 0.5).any(-1),
         }
 
-    def _observe(self, s: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    def _draws(self, push: bool) -> dict:
+        """The random draws of a step (``push``) or a reset, made up front in a fixed order so the tensor
+        math after them has no generator: command resample (vx, heading), push kicks, observation noise."""
+        gen, r = self._gen, self.randomizer
+        return {"command": self.commands.draw(gen), "push": r.draw_push(gen) if push else None,
+                "proprio_noise": r.draw_proprio_noise(gen),
+                "map_noise": r.draw_map_noise(self.map.shape[:2], gen)}
+
+    def _observe(self, s: dict[str, torch.Tensor], draws: dict) -> dict[str, torch.Tensor]:
         cfg, r = self.cfg, self.randomizer
         clean = actor_proprio(s["ang_vel_b"], s["gravity_b"], self.commands.command, s["q"], s["qd"],
                               self.prev_action, self._stand_q)
-        critic_map = self._map_fn(s["base_pos_w"], s["yaw"])
-        if r.cfg.obs_noise:
-            noisy = clean + r.proprio_noise(clean.shape, self._gen)
-        else:
-            noisy = clean
+        critic_map = self.map(s["base_pos_w"], s["yaw"])
+        noisy = clean if draws["proprio_noise"] is None else clean + draws["proprio_noise"]
         if r.cfg.map_drift or r.cfg.obs_noise:
-            actor_map = self._map_fn(s["base_pos_w"], s["yaw"], *r.map_drift_args())
-            actor_map = r.add_map_noise(actor_map, self._gen)
+            actor_map = self.map(s["base_pos_w"], s["yaw"], *r.map_drift_args())
+            actor_map = r.add_map_noise(actor_map, draws["map_noise"])
         else:
             actor_map = critic_map
         return {cfg.proprio_key: noisy, cfg.height_map_key: actor_map,
@@ -225,15 +227,24 @@ class G1LocomotionEnv(EnvBase):
         self.air_time = torch.where(m2, 0.0, self.air_time)
         self.episode_step = torch.where(mask, 0, self.episode_step)
         self.commanded_distance = torch.where(mask, 0.0, self.commanded_distance)
-        self.commands.resample(mask, self._gen)
-        s = self._read_state()
-        self.commands.update(s["yaw"], 0.0, self._gen)
-        self.feet_contact = torch.where(m2, s["contact"], self.feet_contact)
+        self.commands.resample(mask, self.commands.draw(self._gen))
+        out = self._reset_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask,
+                             self._draws(push=False))
+        return self._as_tensordict(out)
+
+    def _reset_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, mask: torch.Tensor,
+                    draws: dict) -> dict:
+        """A reset's tensor math after the respawn: outputs of every env, contacts of the masked ones."""
+        n, dev = self.num_envs, self.device
+        s = self._state_from_physics(qpos, qvel, sens)
+        self.commands.update(s["yaw"], 0.0, draws["command"])
+        self.feet_contact = torch.where(mask[:, None], s["contact"], self.feet_contact)
         false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         out = self._outputs(s, {k: torch.zeros(n, device=dev) for k in self.reward_weights},
-                            touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false)
+                            touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false,
+                            draws=draws)
         out.update(done=false, terminated=false, truncated=false)
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        return out
 
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -263,8 +274,20 @@ class G1LocomotionEnv(EnvBase):
         # (measured on an H100: an unconditional respawn made ~7 physics passes per step instead of 6).
         if bool(bad.any()):
             self._respawn(bad)
+        draws = self._draws(push=True)
+        b = self.backend
+        out = self._step_fn(b.qpos, b.qvel, b.sensordata, action, target, bad, draws)
+        self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
+        return self._as_tensordict(out)
+
+    def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, action: torch.Tensor,
+                   target: torch.Tensor, bad: torch.Tensor, draws: dict) -> dict:
+        """A step's tensor math after the physics: state, contacts, terminations, rewards, commands and
+        the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, ``bad`` (N,) envs
+        respawned after diverging, and the step's ``draws`` (:meth:`_draws`)."""
+        cfg, tc = self.cfg, self.cfg.terminations
         self.nan_reset_count = self.nan_reset_count + bad.sum()
-        s = self._read_state()
+        s = self._state_from_physics(qpos, qvel, sens)
 
         contact = s["contact"]
         touchdown = contact & ~self.feet_contact
@@ -291,7 +314,7 @@ class G1LocomotionEnv(EnvBase):
         self.commanded_distance = self.commanded_distance + cmd[:, :2].norm(dim=-1) * self.dt
         q_err = target - s["q"]
         torques = (self._kp * q_err - self._kd * s["qd"]).clamp(-self._torque_limit, self._torque_limit)
-        terms = self._reward_fn(RewardInputs(
+        terms = compute_reward_terms(RewardInputs(
             lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"], command=cmd,
             joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high, torques=torques,
             action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
@@ -300,23 +323,33 @@ class G1LocomotionEnv(EnvBase):
         # (T, N) weighted terms, zero for envs that were respawned after diverging.
         stacked = torch.stack([terms[k] for k in self.reward_weights]) * self._term_scale[:, None] * ~bad
         weighted = dict(zip(self.reward_weights, stacked.unbind(0), strict=True))
-        reward = stacked.sum(0)[:, None]
 
         self.prev_action = action
-        self.commands.update(s["yaw"], self.dt, self._gen)
-        self.randomizer.step(s, self._gen)
-        out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None])
-        out.update(reward=reward, done=(terminated | truncated)[:, None], terminated=terminated[:, None],
-                   truncated=truncated[:, None])
-        # device= costs ~10 us here; without it torchrl's step re-casts every leaf when it nests this
-        # device-less tensordict under its own ("next"): ~0.2 ms a step at 16 envs.
-        return TensorDict(out, batch_size=self.batch_size, device=self.device)
+        self.commands.update(s["yaw"], self.dt, draws["command"])
+        out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None],
+                            draws=draws)
+        out.update(reward=stacked.sum(0)[:, None], done=(terminated | truncated)[:, None],
+                   terminated=terminated[:, None], truncated=truncated[:, None])
+        return out
 
-    def _outputs(self, s, terms, touchdown, fell, nan) -> dict:
-        out = self._observe(s)
+    def _as_tensordict(self, out: dict) -> TensorDict:
+        """The step's / reset's output dict as a TensorDict, ``reward_terms`` nested.
+
+        ``TensorDict._new_unsafe`` skips the per-leaf validation of ``TensorDict(...)`` (the leaves are
+        built here with the batch shape and device of the specs), as torchrl's own ``GymLikeEnv`` does for
+        its step outputs: the checks cost ~0.1 ms per call at 16 envs (``benchmarks/env_cpu.py``). The
+        device matters: without it torchrl's step re-casts every leaf when it nests this tensordict under
+        its own ``"next"``.
+        """
+        new = TensorDict._new_unsafe
+        out["reward_terms"] = new({k: v[:, None] for k, v in out["reward_terms"].items()},
+                                  batch_size=self.batch_size, device=self.device)
+        return new(out, batch_size=self.batch_size, device=self.device)
+
+    def _outputs(self, s, terms, touchdown, fell, nan, draws) -> dict:
+        out = self._observe(s, draws)
         out.update({
-            "reward_terms": TensorDict({k: v[:, None] for k, v in terms.items()}, batch_size=self.batch_size,
-                                       device=self.device),
+            "reward_terms": terms,
             # Copies: on the warp backend these would be views of simulator memory, changing under a
             # caller who keeps the tensordict.
             "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(),

@@ -1,6 +1,8 @@
 """Stage-2 randomisation (paper "Training Details"): observation noise, map scan drift, pushes, torso
 mass and friction. Each switch in ``RandomizationConfig``; all draws from the env's ``torch.Generator``,
-branch-free (drawn for every env, applied where masked) so draws do not depend on which envs reset."""
+branch-free (drawn for every env, applied where masked) so draws do not depend on which envs reset. The
+per-step draws (``draw_*``) are made before the step's tensor math and passed in, so that math has no
+generator and ``torch.compile`` can fuse it."""
 
 from __future__ import annotations
 
@@ -58,31 +60,49 @@ class Randomizer:
             self.backend.set_torso_mass(self.torso_mass)
         self.push_time_left = torch.where(mask, c.push_interval_s, self.push_time_left)
 
-    def step(self, state: dict[str, torch.Tensor], gen: torch.Generator) -> None:
-        """Push envs whose push timer ran out: add U(-v, v) m/s to the base xy velocity."""
+    def draw_push(self, gen: torch.Generator) -> torch.Tensor | None:
+        """This step's push kicks (N, 2) m/s ~ U(-v, v) for every env (used where due), or None when off."""
         c = self.cfg
         if not c.pushes:
+            return None
+        return _uniform((self.push_time_left.shape[0], 2), -c.push_vel_xy, c.push_vel_xy, gen, self.device)
+
+    def push(self, kick: torch.Tensor | None) -> None:
+        """Advance the push timers; add ``kick`` (N, 2) (:meth:`draw_push`) to the base xy velocity of envs
+        whose timer ran out. No-op when pushes are off (``kick`` None)."""
+        if kick is None:
             return
+        c = self.cfg
         self.push_time_left = self.push_time_left - self.dt
         due = self.push_time_left <= 0.0
-        n = due.shape[0]
-        kick = _uniform((n, 2), -c.push_vel_xy, c.push_vel_xy, gen, self.device)
         qvel = self.backend.qvel.clone()
         qvel[:, :2] = qvel[:, :2] + kick
         self.backend.set_qvel(due, qvel)  # no forward pass: the next step's first substep runs one
         self.push_time_left = torch.where(due, c.push_interval_s, self.push_time_left)
 
-    def proprio_noise(self, shape, gen: torch.Generator) -> torch.Tensor:
-        """Uniform noise (N, 96) for the actor proprio vector (zero on command and previous action)."""
+    def draw_proprio_noise(self, gen: torch.Generator) -> torch.Tensor | None:
+        """Uniform noise (N, 96) for the actor proprio vector (zero on command and previous action), or
+        None when observation noise is off."""
+        if not self.cfg.obs_noise:
+            return None
+        shape = (self.push_time_left.shape[0], self._proprio_scale.shape[0])
         return _uniform(shape, -1.0, 1.0, gen, self.device) * self._proprio_scale
 
     def map_drift_args(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         """(xy offset (N, 2), z offset (N,)) for :meth:`ElevationMap.__call__`, or Nones when off."""
         return (self.drift_xy, self.drift_z) if self.cfg.map_drift else (None, None)
 
-    def add_map_noise(self, height_map: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-        """Per-step, per-cell uniform z noise on a map (N, L, W, 3) when observation noise is on."""
+    def draw_map_noise(self, map_cells: tuple[int, int], gen: torch.Generator) -> torch.Tensor | None:
+        """Per-cell uniform z noise (N, L, W) m for ``map_cells`` = (L, W), or None when observation
+        noise is off."""
         if not self.cfg.obs_noise:
+            return None
+        a = self.cfg.noise_map_z
+        return _uniform((self.push_time_left.shape[0], *map_cells), -a, a, gen, self.device)
+
+    @staticmethod
+    def add_map_noise(height_map: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
+        """``height_map`` (N, L, W, 3) with ``noise`` (N, L, W) (:meth:`draw_map_noise`) added to z."""
+        if noise is None:
             return height_map
-        noise = _uniform(height_map.shape[:-1], -self.cfg.noise_map_z, self.cfg.noise_map_z, gen, self.device)
         return torch.cat((height_map[..., :2], height_map[..., 2:] + noise[..., None]), dim=-1)
