@@ -2,12 +2,15 @@
 
 ``python benchmarks/env_cpu.py --num-envs 16 64 --steps 200 --out results/``
 
-Both sides step the same compiled model (G1 + terrain of ``--terrain``) with the env's substeps per
-policy step on ``--threads`` rollout threads. The env side calls ``env.step_and_maybe_reset`` with a
-fixed random action; the raw side replays the very states and ctrls that env run stepped, calling only
-``Rollout.rollout`` on preallocated arrays. Runs alternate (``--repeats``), medians are reported, and
-the share of env wall time spent in ``backend.step`` is printed as a load-independent cross-check, with
-the env's own cost per step measured with the physics replayed from the recording (``overhead``).
+Each repeat times the env (``env.step_and_maybe_reset`` with a fixed random action, after 5 untimed
+warm-up steps that also pay ``--compile-math``'s compile) while recording every rollout its backend
+makes: the initial states and ctrls, and the (state, sensordata) each policy step ends in. The raw side
+then replays exactly those rollouts, calling only ``Rollout.rollout`` on preallocated arrays, so both
+sides do the same physics work (a fallen robot has more contacts than a standing one, and an eager and a
+compiled env drift apart within a few hundred steps); the recording's copies (~30 KB a step at 16 envs)
+are inside the env's timing. Then the env's own cost per step is timed with the physics replayed from
+the recorded end states (``overhead``). The three alternate (``--repeats``) and medians are reported,
+with the share of env wall time spent inside ``Rollout.rollout`` as a load-independent cross-check.
 Prints a table and writes ``env_cpu.json`` to ``--out``.
 """
 
@@ -27,37 +30,73 @@ from mujoco import rollout
 
 from glad_rl.envs import make_env
 
+_WARMUP_STEPS = 5
 
-def record_env_inputs(num_envs: int, steps: int, terrain, stage: int, threads: int
-                      ) -> tuple[mujoco.MjModel, int, list[np.ndarray], list[np.ndarray], list[tuple]]:
-    """Run the env once and record, per policy step, the physics state and ctrl its backend stepped,
-    and the (state, sensordata) it ended in.
 
-    The raw side then replays exactly these rollouts, so both sides do the same physics work (a fallen
-    robot has more contacts than a standing one, so timing raw stepping from other states would not
-    compare like with like); the end states let :func:`bench_env_overhead` replay the physics. Reads the
-    CPU backend's arrays (``_state``, ``_sensordata``) for that purpose.
-    """
-    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, seed=0, nthread=threads)
+class RecordingPool:
+    """Wraps a backend's ``Rollout`` pool: records each call's initial state and ctrl (copies) and the
+    wall time spent inside ``rollout``. Reads the CPU backend's ``_pool`` for that purpose."""
+
+    def __init__(self, pool: rollout.Rollout):
+        self.pool, self.states, self.ctrls, self.seconds = pool, [], [], 0.0
+
+    def rollout(self, models, datas, initial_state, control, **kwargs) -> None:
+        self.states.append(initial_state.copy())
+        self.ctrls.append(control.copy())
+        t0 = time.perf_counter()
+        self.pool.rollout(models, datas, initial_state, control, **kwargs)
+        self.seconds += time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.pool.close()
+
+
+def _make(num_envs: int, terrain, stage: int, threads: int, device: str, compile_math: bool):
+    """A fresh env (seed 0) and its tensordict after the untimed warm-up steps."""
+    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads,
+                   compile_math=compile_math)
+    td = env.reset()
+    _run_env(env, td, _WARMUP_STEPS)
+    return env, td
+
+
+def _run_env(env, td, steps: int) -> tuple[float, object]:
+    """Step ``env`` from ``td`` with a fixed N(0, 0.3) action, auto-resetting done envs; (policy steps/s
+    (x num_envs), the tensordict to continue from)."""
+    gen = torch.Generator().manual_seed(0)
+    action = (0.3 * torch.randn(env.num_envs, 29, generator=gen)).to(env.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        td["action"] = action
+        _, td = env.step_and_maybe_reset(td)
+    return steps * env.num_envs / (time.perf_counter() - t0), td
+
+
+def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str,
+              compile_math: bool = False) -> tuple[float, float, dict]:
+    """(env policy steps/s (x num_envs), share of that wall time inside ``Rollout.rollout``, the
+    recording: ``model``, ``substeps``, ``states``/``ctrls`` (per step, the rollout inputs) and ``ends``
+    (per step, the backend's (state, sensordata) after it))."""
+    env, td = _make(num_envs, terrain, stage, threads, device, compile_math)
     backend = env.backend
-    states, ctrls, ends = [], [], []
-    step = backend.step
+    pool, step, ends = RecordingPool(backend._pool), backend.step, []
+    backend._pool = pool
 
     def recording_step(ctrl):
-        states.append(backend._state.copy())
-        ctrls.append(np.repeat(ctrl.double().numpy()[:, None, :], backend.substeps, axis=1))
         step(ctrl)
         ends.append((backend._state.copy(), backend._sensordata.copy()))
 
     backend.step = recording_step
-    _run_env(env, steps, warmup=0)
+    rate, _ = _run_env(env, td, steps)
     env.close()
-    return backend.model, backend.substeps, states, ctrls, ends
+    recording = {"model": backend.model, "substeps": backend.substeps, "states": pool.states,
+                 "ctrls": pool.ctrls, "ends": ends}
+    return rate, pool.seconds * rate / (steps * num_envs), recording
 
 
-def bench_raw(model: mujoco.MjModel, substeps: int, states: list[np.ndarray], ctrls: list[np.ndarray],
-              threads: int) -> float:
+def bench_raw(recording: dict, threads: int) -> float:
     """Policy steps/s (x num_envs) of bare ``Rollout.rollout`` calls over the recorded states/ctrls."""
+    model, substeps, states = recording["model"], recording["substeps"], recording["states"]
     num_envs = states[0].shape[0]
     out_state = np.empty((num_envs, substeps, states[0].shape[1]))
     out_sens = np.empty((num_envs, substeps, model.nsensordata))
@@ -65,61 +104,22 @@ def bench_raw(model: mujoco.MjModel, substeps: int, states: list[np.ndarray], ct
     datas = [mujoco.MjData(model) for _ in range(threads)]
     with rollout.Rollout(nthread=threads) as pool:
         t0 = time.perf_counter()
-        for state, ctrl in zip(states, ctrls, strict=True):
+        for state, ctrl in zip(states, recording["ctrls"], strict=True):
             pool.rollout(models, datas, state, ctrl, skip_checks=True, nstep=substeps, state=out_state,
                          sensordata=out_sens)
         dt = time.perf_counter() - t0
     return len(states) * num_envs / dt
 
 
-def _run_env(env, steps: int, warmup: int = 5) -> float:
-    """Step ``env`` with a fixed N(0, 0.3) action, auto-resetting done envs; policy steps/s (x num_envs)."""
-    gen = torch.Generator().manual_seed(0)
-    action = (0.3 * torch.randn(env.num_envs, 29, generator=gen)).to(env.device)
-    td = env.reset()
-    td["action"] = action
-    for _ in range(warmup):
-        _, td = env.step_and_maybe_reset(td)
-        td["action"] = action
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        _, td = env.step_and_maybe_reset(td)
-        td["action"] = action
-    return steps * env.num_envs / (time.perf_counter() - t0)
-
-
-def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, device: str,
-              compile_math: bool = False) -> tuple[float, float]:
-    """(env policy steps/s (x num_envs) with observations, rewards and resets, share of that wall time
-    spent inside ``backend.step``), after 5 untimed warm-up steps (which pay ``compile_math``'s compile)."""
-    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, device=device, seed=0, nthread=threads,
-                   compile_math=compile_math)
-    backend, step, spent = env.backend, env.backend.step, [0.0]
-
-    def timed_step(ctrl):
-        t0 = time.perf_counter()
-        step(ctrl)
-        spent[0] += time.perf_counter() - t0
-
-    if compile_math:
-        _run_env(env, 5, warmup=0)
-    backend.step = timed_step
-    rate = _run_env(env, steps, warmup=0)
-    return rate, spent[0] * rate / (steps * num_envs)
-
-
-def bench_env_overhead(num_envs: int, steps: int, terrain, stage: int, threads: int, ends: list[tuple],
-                       compile_math: bool = False) -> float:
-    """ms per ``step_and_maybe_reset`` of everything but the physics: the recorded env run again with
+def bench_env_overhead(num_envs: int, terrain, stage: int, threads: int, device: str, compile_math: bool,
+                       recording: dict) -> float:
+    """ms per ``step_and_maybe_reset`` of everything but the physics: the timed env run again with
     ``backend.step`` replaced by copying in the recorded end state. Terminations follow the replayed
     states, so the resets come at the same steps as in the recorded run."""
-    env = make_env(num_envs=num_envs, stage=stage, terrain=terrain, seed=0, nthread=threads,
-                   compile_math=compile_math)
-    backend = env.backend
-    if compile_math:  # pay the compile outside the timing
-        _run_env(env, 5, warmup=0)
+    env, td = _make(num_envs, terrain, stage, threads, device, compile_math)
+    backend, ends = env.backend, recording["ends"]
     replay = iter(ends)
-    no_divergence = torch.zeros(num_envs, dtype=torch.bool)
+    no_divergence = torch.zeros(num_envs, dtype=torch.bool, device=env.device)
 
     def replayed_step(ctrl):
         state, sensors = next(replay)
@@ -129,7 +129,7 @@ def bench_env_overhead(num_envs: int, steps: int, terrain, stage: int, threads: 
         backend._refresh_tensors()
 
     backend.step = replayed_step
-    rate = _run_env(env, steps, warmup=0)
+    rate, _ = _run_env(env, td, len(ends))
     env.close()
     return 1e3 * num_envs / rate
 
@@ -149,18 +149,20 @@ def main(argv: list[str] | None = None) -> None:
     terrain = None if a.terrain == "layout" else a.terrain
     rows = []
     for n in a.num_envs:
-        model, substeps, states, ctrls, ends = record_env_inputs(n, a.steps, terrain, a.stage, a.threads)
         raws, envs, shares, overheads = [], [], [], []
-        for _ in range(a.repeats):  # alternate the two sides so load changes hit both alike
-            raws.append(bench_raw(model, substeps, states, ctrls, min(a.threads, n)))
-            rate, share = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device, a.compile_math)
+        for _ in range(a.repeats):  # alternate the sides so load changes hit all alike
+            rate, share, recording = bench_env(n, a.steps, terrain, a.stage, a.threads, a.device,
+                                               a.compile_math)
             envs.append(rate)
             shares.append(share)
-            overheads.append(bench_env_overhead(n, a.steps, terrain, a.stage, a.threads, ends,
-                                                a.compile_math))
+            raws.append(bench_raw(recording, min(a.threads, n)))
+            overheads.append(bench_env_overhead(n, terrain, a.stage, a.threads, a.device, a.compile_math,
+                                                recording))
+        substeps = recording["substeps"]
         raw, env = float(np.median(raws)), float(np.median(envs))
         rows.append({"num_envs": n, "raw_policy_steps_per_s": raw, "env_steps_per_s": env,
                      "raw_physics_steps_per_s": raw * substeps, "ratio": env / raw,
+                     "ratio_runs": [e / r for e, r in zip(envs, raws, strict=True)],
                      "env_physics_share": float(np.median(shares)),
                      "env_overhead_ms_per_step": float(np.median(overheads)),
                      "raw_runs": raws, "env_runs": envs, "overhead_runs_ms": overheads})

@@ -14,15 +14,21 @@ from glad_rl.envs.terrain import HeightGrid
 SMALL_LAYOUT = dict(layout_types=("stairs_up", "slopes"), layout_tile_size=4.0, layout_resolution=0.05)
 
 
-def _rollout(env, steps, seed):
-    """Random actions from an explicit generator; returns stacked (steps, ...) outputs."""
+def _rollout(env, steps, seed, nan_at=None):
+    """Random actions from an explicit generator; returns stacked (steps, ...) outputs. ``nan_at``: the
+    step before which env 0's velocity is set to NaN (a diverged world)."""
     gen = torch.Generator().manual_seed(seed)
     td = env.reset()
     outs = []
-    for _ in range(steps):
+    for i in range(steps):
+        if i == nan_at:
+            qvel = env.backend.qvel.clone()
+            qvel[0, 0] = float("nan")
+            env.backend.set_state(torch.arange(env.num_envs) == 0, env.backend.qpos, qvel)
         td["action"] = 0.3 * torch.randn(env.num_envs, 29, generator=gen)
         td = env.step(td)
-        outs.append(td["next"].select("proprio", "height_map", "reward", "base_pos_w", "done").clone())
+        outs.append(td["next"].select("proprio", "height_map", "reward", "base_pos_w", "done",
+                                      "nan_reset").clone())
         td = td["next"]
     return torch.stack(outs)
 
@@ -53,12 +59,15 @@ def test_same_seed_bit_identical_different_seed_differs():
 @pytest.mark.slow
 def test_compiled_step_math_matches_eager():
     # Stage 2 on a layout: noise, drift (the map's second signature) and non-flat terrain.
+    # A world diverging at step 4 takes the diverged-state branch of the compiled step too.
     kw = dict(num_envs=2, stage=2, seed=3, **SMALL_LAYOUT)
-    eager = _rollout(make_env(**kw), 6, seed=0)
-    compiled = _rollout(make_env(compile_math=True, **kw), 6, seed=0)
+    eager = _rollout(make_env(**kw), 6, seed=0, nan_at=4)
+    compiled = _rollout(make_env(compile_math=True, **kw), 6, seed=0, nan_at=4)
+    assert eager["nan_reset"][4, 0] and eager["done"][4, 0]
     for key in ("proprio", "height_map", "reward", "base_pos_w"):
         torch.testing.assert_close(compiled[key], eager[key], rtol=1e-5, atol=1e-5, msg=key)
     assert torch.equal(compiled["done"], eager["done"])
+    assert torch.equal(compiled["nan_reset"], eager["nan_reset"])
 
 
 def test_partial_reset_resets_only_masked_envs():

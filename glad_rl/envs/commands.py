@@ -34,29 +34,25 @@ class VelocityCommand:
         fixed = cfg.fixed_command
         self._fixed = None if fixed is None else torch.tensor(fixed, dtype=torch.float32, device=device)
 
-    def draw(self, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-        """A resample's worth of draws for every env: vx (N,) m/s and heading (N,) rad."""
-        n, dev = self.command.shape[0], self.command.device
-        lo, hi = self.cfg.vx_range
-        vx = lo + (hi - lo) * torch.rand(n, device=dev, generator=gen)
-        h_lo, h_hi = self.cfg.heading_range
-        heading = h_lo + (h_hi - h_lo) * torch.rand(n, device=dev, generator=gen)
-        return vx, heading
+    def draw(self, gen: torch.Generator) -> torch.Tensor:
+        """A resample's worth of U(0, 1) draws for every env, (2, N): vx's and the heading's."""
+        return torch.rand(2, self.command.shape[0], device=self.command.device, generator=gen)
 
-    def resample(self, mask: torch.Tensor, draws: tuple[torch.Tensor, torch.Tensor]) -> None:
+    def resample(self, mask: torch.Tensor, draws: torch.Tensor) -> None:
         """New commands where ``mask`` (N,) is set, from ``draws`` = :meth:`draw` (branch-free: drawn for
         all envs, kept where masked, so the draws do not depend on which envs resample)."""
-        vx, heading = draws
         self.time_left = torch.where(mask, self.cfg.resample_s, self.time_left)
         if self._fixed is not None:
             self.command = torch.where(mask[:, None], self._fixed, self.command)
             return
+        (lo, hi), (h_lo, h_hi) = self.cfg.vx_range, self.cfg.heading_range
+        vx, heading = lo + (hi - lo) * draws[0], h_lo + (h_hi - h_lo) * draws[1]
         heading = torch.where(torch.isnan(self.lane_heading), heading, self.lane_heading)
         self.heading = torch.where(mask, heading, self.heading)
         vxy = torch.where(mask[:, None], torch.stack((vx, torch.zeros_like(vx)), -1), self.command[:, :2])
         self.command = torch.cat((vxy, self.command[:, 2:]), dim=-1)
 
-    def update(self, base_yaw: torch.Tensor, dt: float, draws: tuple[torch.Tensor, torch.Tensor]) -> None:
+    def update(self, base_yaw: torch.Tensor, dt: float, draws: torch.Tensor) -> None:
         """Advance by ``dt`` s: resample expired commands (from ``draws`` = :meth:`draw`) and recompute the
         heading-controlled yaw rate toward ``heading`` for bases at ``base_yaw`` (N,) rad."""
         self.time_left = self.time_left - dt

@@ -151,8 +151,9 @@ class EnvConfig:
     course_instances: int = 64  # eval: course instances side by side
     course_seed: int = 0  # eval: course seed
     check_action: bool = True  # raise on a non-finite action (one host sync per step)
-    # torch.compile the per-step tensor math (state read, elevation map, reward terms): fuses a few
-    # hundred small ops; the first step pays the compile (~7 s on a 2-core CPU). See BENCHMARKS.md.
+    # torch.compile the tensor math of a step, a reset and a respawn, one graph each: fuses a few
+    # hundred small ops; the first reset and step pay the compile (~20 s on a 2-core CPU with an empty
+    # inductor cache). See BENCHMARKS.md.
     compile_math: bool = False
     # Observation keys (contract names).
     proprio_key: str = "proprio"

@@ -72,13 +72,19 @@ class G1LocomotionEnv(EnvBase):
         self._torque_limit = torch.as_tensor(model.jnt_actfrcrange[jids, 1], **f32)
         self._q_low = torch.as_tensor(model.jnt_range[jids, 0], **f32)
         self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
+        self._nv = model.nv
+        self._qpos0 = torch.as_tensor(model.qpos0, **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
         # The tensor math of a step and of a reset (everything after the physics and the random draws),
-        # each optionally fused into one graph by torch.compile (``cfg.compile_math``).
-        compiled = (lambda f: torch.compile(f, dynamic=False)) if cfg.compile_math else (lambda f: f)
+        # each optionally fused into one graph by torch.compile (``cfg.compile_math``). The graph's own
+        # kernel takes ~20 us at 16 envs; the rest of a call is per-input bookkeeping, of which the
+        # input size/stride asserts (~0.5 us per input, ~40 inputs) are dropped: shapes are fixed here.
+        compiled = ((lambda f: torch.compile(f, dynamic=False, options={"size_asserts": False}))
+                    if cfg.compile_math else (lambda f: f))
         self._step_fn = compiled(self._step_math)
         self._reset_fn = compiled(self._reset_math)
+        self._spawn_fn = compiled(self._spawn_math)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
@@ -184,21 +190,28 @@ class G1LocomotionEnv(EnvBase):
     # -- reset -------------------------------------------------------------------------------------------
     def _respawn(self, mask: torch.Tensor) -> None:
         """Put masked envs' robots at their tile's spawn slot in the (noisy) stand pose, at rest."""
-        n, gen = self.num_envs, self._gen
-        xy, yaw = self.scene.spawn(self.levels, self.types, gen)
+        gen = self._gen
+        draws = (self.scene.draw_spawn(self.num_envs, gen),
+                 torch.rand(self.num_envs, g1.NUM_JOINTS, device=self.device, generator=gen))
+        qpos, qvel = self._spawn_fn(mask, *draws)
+        self.backend.set_state(mask, qpos, qvel)
+
+    def _spawn_math(self, mask: torch.Tensor, spawn_draws, joint_draws: torch.Tensor
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Spawn states (qpos (N, nq), qvel (N, nv)) from the draws (:meth:`TerrainScene.draw_spawn`, U(0, 1)
+        joint offsets (N, 29)); records the masked envs' spawn xy and lane headings."""
+        xy, yaw = self.scene.spawn(self.levels, self.types, spawn_draws)
         z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + _SPAWN_CLEARANCE
         half = 0.5 * yaw
         zero = torch.zeros_like(half)
         quat = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), -1)
-        noise = self.cfg.randomization.init_joint_noise
-        u = torch.rand(n, g1.NUM_JOINTS, device=self.device, generator=gen)
-        joints = self._stand_q + noise * (2.0 * u - 1.0)
+        joints = self._stand_q + self.cfg.randomization.init_joint_noise * (2.0 * joint_draws - 1.0)
         qpos = torch.cat((xy, z[:, None], quat, joints), dim=-1)
-        qvel = torch.zeros(n, self.backend.model.nv, device=self.device)
-        self.backend.set_state(mask, qpos, qvel)
+        qvel = torch.zeros(self.num_envs, self._nv, device=self.device)
         self.spawn_xy = torch.where(mask[:, None], xy, self.spawn_xy)
         lane = torch.where(self.scene.directional[self.types], yaw, float("nan"))
         self.commands.lane_heading = torch.where(mask, lane, self.commands.lane_heading)
+        return qpos, qvel
 
     def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
         """torchrl's ``step_and_maybe_reset`` with its bookkeeping, not only ``_step``/``_reset``, on one
@@ -222,23 +235,24 @@ class G1LocomotionEnv(EnvBase):
             self.levels = torch.where(mask, new, self.levels)
         self.randomizer.reset(mask, self._gen)
         self._respawn(mask)
+        draws = {"resample": self.commands.draw(self._gen), **self._draws(push=False)}
+        out = self._reset_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask, draws)
+        return self._as_tensordict(out)
+
+    def _reset_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, mask: torch.Tensor,
+                    draws: dict) -> dict:
+        """A reset's tensor math after the respawn: episode state and commands of the ``mask`` (N,) envs
+        renewed (``draws`` = :meth:`_draws` plus a ``"resample"`` command draw), outputs of every env."""
+        n, dev = self.num_envs, self.device
         m2 = mask[:, None]
         self.prev_action = torch.where(m2, 0.0, self.prev_action)
         self.air_time = torch.where(m2, 0.0, self.air_time)
         self.episode_step = torch.where(mask, 0, self.episode_step)
         self.commanded_distance = torch.where(mask, 0.0, self.commanded_distance)
-        self.commands.resample(mask, self.commands.draw(self._gen))
-        out = self._reset_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask,
-                             self._draws(push=False))
-        return self._as_tensordict(out)
-
-    def _reset_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, mask: torch.Tensor,
-                    draws: dict) -> dict:
-        """A reset's tensor math after the respawn: outputs of every env, contacts of the masked ones."""
-        n, dev = self.num_envs, self.device
+        self.commands.resample(mask, draws["resample"])
         s = self._state_from_physics(qpos, qvel, sens)
         self.commands.update(s["yaw"], 0.0, draws["command"])
-        self.feet_contact = torch.where(mask[:, None], s["contact"], self.feet_contact)
+        self.feet_contact = torch.where(m2, s["contact"], self.feet_contact)
         false = torch.zeros(n, 1, dtype=torch.bool, device=dev)
         out = self._outputs(s, {k: torch.zeros(n, device=dev) for k in self.reward_weights},
                             touchdown=torch.zeros(n, 2, dtype=torch.bool, device=dev), fell=false, nan=false,
@@ -252,7 +266,7 @@ class G1LocomotionEnv(EnvBase):
             return self._step_envs(tensordict)
 
     def _step_envs(self, tensordict: TensorDictBase) -> TensorDictBase:
-        n, cfg, tc = self.num_envs, self.cfg, self.cfg.terminations
+        n, cfg = self.num_envs, self.cfg
         action = tensordict.get("action")
         if tuple(action.shape) != (n, g1.NUM_JOINTS):
             raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
@@ -262,31 +276,38 @@ class G1LocomotionEnv(EnvBase):
         target = self._stand_q + action * self._action_scale
         self.backend.step(target)
 
-        # Non-finite or exploding physics: respawn those envs now (so the batch never steps NaN) and
-        # report them as terminated with nan_reset set; their outputs come from the fresh state.
-        qpos, qvel = self.backend.qpos, self.backend.qvel
-        bad = ~(torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1))
-        bad = bad | (qvel.abs().amax(-1) > tc.max_joint_vel)
-        diverged = getattr(self.backend, "diverged", None)  # protocol addition; older backends lack it
-        if diverged is not None:
-            bad = bad | diverged
-        # One host sync on GPU, far cheaper than the batched forward pass a respawn runs over all worlds
-        # (measured on an H100: an unconditional respawn made ~7 physics passes per step instead of 6).
+        b = self.backend
+        draws = self._draws(push=True)
+        diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
+        out = self._step_fn(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
+        # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
+        # follows. A host sync on GPU, but only once the step's math has been launched.
+        bad = out["nan_reset"][:, 0]
         if bool(bad.any()):
             self._respawn(bad)
-        draws = self._draws(push=True)
-        b = self.backend
-        out = self._step_fn(b.qpos, b.qvel, b.sensordata, action, target, bad, draws)
         self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
         return self._as_tensordict(out)
 
-    def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, action: torch.Tensor,
-                   target: torch.Tensor, bad: torch.Tensor, draws: dict) -> dict:
+    def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor,
+                   diverged: torch.Tensor | None, action: torch.Tensor, target: torch.Tensor,
+                   draws: dict) -> dict:
         """A step's tensor math after the physics: state, contacts, terminations, rewards, commands and
-        the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, ``bad`` (N,) envs
-        respawned after diverging, and the step's ``draws`` (:meth:`_draws`)."""
+        the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, the backend's
+        ``diverged`` (N,) flags and the step's ``draws`` (:meth:`_draws`).
+
+        Envs whose state is non-finite or exploding (or ``diverged``) are terminated with ``nan_reset``
+        set and zero reward; their other outputs are computed from the model's default state instead,
+        finite placeholders (the caller respawns them).
+        """
         cfg, tc = self.cfg, self.cfg.terminations
+        # amax propagates NaN, which fails the <=; a row sum is non-finite iff an entry is (or overflows).
+        bad = ~((qvel.abs().amax(-1) <= tc.max_joint_vel) & torch.isfinite(qpos.sum(-1)))
+        if diverged is not None:
+            bad = bad | diverged
         self.nan_reset_count = self.nan_reset_count + bad.sum()
+        b2 = bad[:, None]
+        qpos = torch.where(b2, self._qpos0, qpos)
+        qvel, sens = torch.where(b2, 0.0, qvel), torch.where(b2, 0.0, sens)
         s = self._state_from_physics(qpos, qvel, sens)
 
         contact = s["contact"]

@@ -14,8 +14,13 @@ from glad_rl.envs.robots import g1
 __all__ = ["Randomizer"]
 
 
+def _scale(u: torch.Tensor, low: float, high: float) -> torch.Tensor:
+    """U(0, 1) draws ``u`` mapped to U(low, high)."""
+    return low + (high - low) * u
+
+
 def _uniform(shape, low, high, gen: torch.Generator, device) -> torch.Tensor:
-    return low + (high - low) * torch.rand(shape, device=device, generator=gen)
+    return _scale(torch.rand(shape, device=device, generator=gen), low, high)
 
 
 class Randomizer:
@@ -44,18 +49,18 @@ class Randomizer:
 
     def reset(self, mask: torch.Tensor, gen: torch.Generator) -> None:
         """New per-episode draws for envs where ``mask`` (N,) is set."""
-        c, n, dev = self.cfg, mask.shape[0], self.device
-        xy = _uniform((n, 2), -c.drift_xy, c.drift_xy, gen, dev)
-        z = _uniform((n,), -c.drift_z, c.drift_z, gen, dev)
-        friction = _uniform((n,), *c.friction_range, gen, dev)
-        mass = self._base_mass + _uniform((n,), *c.torso_mass_added_kg, gen, dev)
+        c, n = self.cfg, mask.shape[0]
+        # One draw for all of them, in the order xy (N, 2), z, friction, mass: drawn even when off.
+        u = torch.rand(5 * n, device=self.device, generator=gen)
         if c.map_drift:
+            xy = _scale(u[:2 * n].view(n, 2), -c.drift_xy, c.drift_xy)
             self.drift_xy = torch.where(mask[:, None], xy, self.drift_xy)
-            self.drift_z = torch.where(mask, z, self.drift_z)
+            self.drift_z = torch.where(mask, _scale(u[2 * n:3 * n], -c.drift_z, c.drift_z), self.drift_z)
         if c.friction:
-            self.friction = torch.where(mask, friction, self.friction)
+            self.friction = torch.where(mask, _scale(u[3 * n:4 * n], *c.friction_range), self.friction)
             self.backend.set_friction(self.friction)
         if c.torso_mass:
+            mass = self._base_mass + _scale(u[4 * n:], *c.torso_mass_added_kg)
             self.torso_mass = torch.where(mask, mass, self.torso_mass)
             self.backend.set_torso_mass(self.torso_mass)
         self.push_time_left = torch.where(mask, c.push_interval_s, self.push_time_left)

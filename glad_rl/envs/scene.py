@@ -50,16 +50,25 @@ class TerrainScene:
         self.bounds = None if grid is None else grid.extent
         self.course = course
 
-    def spawn(self, levels: torch.Tensor, types: torch.Tensor, gen: torch.Generator
-              ) -> tuple[torch.Tensor, torch.Tensor]:
-        """World xy (N, 2) and heading (N,) rad for robots on tiles ``(levels, types)`` (N,) int64."""
-        xy = self.tile_origins[levels, types]
-        n, dev = levels.shape[0], levels.device
+    def draw_spawn(self, num_envs: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor] | None:
+        """A respawn's draws for every env: (U(0, 1) heading draws (N,), lane directions (N,) int64 in
+        0..3), or None when headings are not random (eval courses)."""
         if not self.random_yaw:
-            return xy, torch.zeros(n, device=dev)
-        yaw = (torch.rand(n, device=dev, generator=gen) * 2.0 - 1.0) * math.pi
-        lane = torch.randint(0, 4, (n,), device=dev, generator=gen).float() * (math.pi / 2)
-        return xy, torch.where(self.directional[types], lane, yaw)
+            return None
+        dev = self.tile_origins.device
+        return (torch.rand(num_envs, device=dev, generator=gen),
+                torch.randint(0, 4, (num_envs,), device=dev, generator=gen))
+
+    def spawn(self, levels: torch.Tensor, types: torch.Tensor, draws: tuple[torch.Tensor, torch.Tensor] | None
+              ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World xy (N, 2) and heading (N,) rad for robots on tiles ``(levels, types)`` (N,) int64, with
+        ``draws`` = :meth:`draw_spawn`: U(-pi, pi), or one of the four lane directions on lane tiles."""
+        xy = self.tile_origins[levels, types]
+        if draws is None:
+            return xy, torch.zeros_like(xy[:, 0])
+        u, lane = draws
+        yaw = (u * 2.0 - 1.0) * math.pi
+        return xy, torch.where(self.directional[types], lane.float() * (math.pi / 2), yaw)
 
 
 def make_scene(terrain, cfg: EnvConfig, seed: int, device: torch.device) -> TerrainScene:
