@@ -44,10 +44,9 @@ class ElevationMap:
     def world_points(self, base_pos_w: torch.Tensor, yaw: torch.Tensor,
                      xy_offset_w: torch.Tensor | None = None) -> torch.Tensor:
         """(N, L, W, 2) world xy of the cells for bases at ``base_pos_w`` (N, 3) with heading ``yaw`` (N,)."""
-        # Rotation written out elementwise: a batched (693, 2) @ (2, 2) matmul costs ~50 us at 16 envs.
-        c, s = torch.cos(yaw)[:, None, None], torch.sin(yaw)[:, None, None]
-        gx, gy = self.grid_xy_b[..., 0], self.grid_xy_b[..., 1]
-        xy = torch.stack((gx * c - gy * s, gx * s + gy * c), dim=-1)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        rot_t = torch.stack((torch.stack((c, s), -1), torch.stack((-s, c), -1)), -2)  # (N, 2, 2) = R^T
+        xy = (self.grid_xy_b.reshape(1, -1, 2) @ rot_t).view(-1, *self.grid_xy_b.shape)
         xy = xy + base_pos_w[:, None, None, :2]
         if xy_offset_w is not None:
             xy = xy + xy_offset_w[:, None, None, :]
