@@ -166,7 +166,8 @@ class G1LocomotionEnv(EnvBase):
 
     def _draws(self, push: bool) -> dict:
         """The random draws of a step (``push``) or a reset, made up front in a fixed order so the tensor
-        math after them has no generator: command resample (vx, heading), push kicks, observation noise."""
+        math after them has no generator: a command resample's U(0, 1) draws (2, N), push kicks (N, 2) m/s,
+        observation noise (None for what is switched off)."""
         gen, r = self._gen, self.randomizer
         return {"command": self.commands.draw(gen), "push": r.draw_push(gen) if push else None,
                 "proprio_noise": r.draw_proprio_noise(gen),
