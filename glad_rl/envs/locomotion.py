@@ -76,10 +76,10 @@ class G1LocomotionEnv(EnvBase):
         self._qpos0 = torch.as_tensor(model.qpos0, **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
-        # The tensor math of a step and of a reset (everything after the physics and the random draws),
-        # each optionally fused into one graph by torch.compile (``cfg.compile_math``). The graph's own
-        # kernel takes ~20 us at 16 envs; the rest of a call is per-input bookkeeping, of which the
-        # input size/stride asserts (~0.5 us per input, ~40 inputs) are dropped: shapes are fixed here.
+        # The tensor math of a step, a reset and a respawn (everything between the random draws and the
+        # physics calls), each optionally fused into one graph by torch.compile (``cfg.compile_math``).
+        # The graph's own kernel takes ~20 us at 16 envs; the rest of a call is per-input bookkeeping, of
+        # which the input size/stride asserts (~0.5 us per input, ~40 inputs) are dropped: shapes are fixed.
         compiled = ((lambda f: torch.compile(f, dynamic=False, options={"size_asserts": False}))
                     if cfg.compile_math else (lambda f: f))
         self._step_fn = compiled(self._step_math)

@@ -35,7 +35,7 @@ class Randomizer:
     def __init__(self, cfg: RandomizationConfig, backend, dt: float):
         self.cfg, self.backend, self.dt = cfg, backend, dt
         n, dev = backend.num_envs, backend.device
-        self.device = dev
+        self.device, self.num_envs = dev, n
         self.drift_xy = torch.zeros(n, 2, device=dev)
         self.drift_z = torch.zeros(n, device=dev)
         self.push_time_left = torch.full((n,), cfg.push_interval_s, device=dev)
@@ -70,7 +70,7 @@ class Randomizer:
         c = self.cfg
         if not c.pushes:
             return None
-        return _uniform((self.push_time_left.shape[0], 2), -c.push_vel_xy, c.push_vel_xy, gen, self.device)
+        return _uniform((self.num_envs, 2), -c.push_vel_xy, c.push_vel_xy, gen, self.device)
 
     def push(self, kick: torch.Tensor | None) -> None:
         """Advance the push timers; add ``kick`` (N, 2) (:meth:`draw_push`) to the base xy velocity of envs
@@ -90,7 +90,7 @@ class Randomizer:
         None when observation noise is off."""
         if not self.cfg.obs_noise:
             return None
-        shape = (self.push_time_left.shape[0], self._proprio_scale.shape[0])
+        shape = (self.num_envs, self._proprio_scale.shape[0])
         return _uniform(shape, -1.0, 1.0, gen, self.device) * self._proprio_scale
 
     def map_drift_args(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
@@ -103,7 +103,7 @@ class Randomizer:
         if not self.cfg.obs_noise:
             return None
         a = self.cfg.noise_map_z
-        return _uniform((self.push_time_left.shape[0], *map_cells), -a, a, gen, self.device)
+        return _uniform((self.num_envs, *map_cells), -a, a, gen, self.device)
 
     @staticmethod
     def add_map_noise(height_map: torch.Tensor, noise: torch.Tensor | None) -> torch.Tensor:
