@@ -194,6 +194,44 @@ def test_torso_mass_parity_and_effect(backends):
     assert spread > 100 * QPOS_TOL, f"torso mass had no visible effect (spread {spread:.3g})"
 
 
+def test_friction_and_torso_mass_together(backends):
+    """Both randomisations at once, in either call order: parity with C MuJoCo, and each has an effect."""
+    warp, cpu = backends
+    nominal = float(cpu.model.body_mass[cpu.model.body("torso_link").id])
+    friction = torch.tensor([0.2, 0.6, 1.0, 1.4])
+    mass = torch.tensor([nominal + 3.0, nominal - 1.0, nominal, nominal + 2.0])
+
+    def slide(setters) -> dict[str, torch.Tensor]:
+        gen = _reset_both(backends, seed=3)
+        qpos, qvel = cpu.qpos[:1].double().repeat(N, 1), cpu.qvel[:1].double().repeat(N, 1)
+        qvel[:, 0] = 1.5
+        for b in backends:
+            for set_value in setters:
+                set_value(b)
+            b.set_state(torch.ones(N, dtype=torch.bool), qpos, qvel)
+        for k in range(5):
+            ctrl = _random_ctrl(gen)[:1].repeat(N, 1)
+            for b in backends:
+                b.step(ctrl)
+            _assert_close(warp, cpu, f"friction and torso mass, step {k}")
+        return {"warp": warp.qpos.clone(), "cpu": cpu.qpos.clone()}
+
+    def set_friction(b):
+        b.set_friction(friction)
+
+    def set_mass(b):
+        b.set_torso_mass(mass)
+
+    both = slide((set_friction, set_mass))
+    swapped = slide((set_mass, set_friction))
+    for name in both:  # the order of the calls does not matter, bit for bit
+        assert torch.equal(both[name], swapped[name]), name
+    friction_only = slide((set_friction,))["cpu"]
+    # The mass changed the motion of envs 0, 1 and 3 (env 2 keeps the nominal mass), far beyond parity.
+    moved = (both["cpu"] - friction_only).abs().amax(-1)
+    assert moved[2] == 0 and (moved[[0, 1, 3]] > 100 * QPOS_TOL).all(), moved.tolist()
+
+
 def test_overflow_is_reported(plane_model):
     warp = MujocoWarpBackend(plane_model, 2, 1, device="cpu", njmax=16)
     qpos = torch.tensor(STAND_QPOS).repeat(2, 1)
