@@ -2,13 +2,14 @@ import importlib.util
 import os
 from pathlib import Path
 
-import pytest
-import torch
+# Keep the 2-core CI machine responsive: torch intra-op threads compete with MuJoCo threads. Set before
+# torch is imported (OpenMP reads it once), for this process and the recipes the tests start.
+os.environ.setdefault("OMP_NUM_THREADS", "2")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-# Keep the 2-core CI machine responsive: torch intra-op threads compete with MuJoCo threads.
-os.environ.setdefault("OMP_NUM_THREADS", "2")
 
 
 @pytest.fixture

@@ -1,6 +1,9 @@
 """G1LocomotionEnv on CPU MuJoCo: specs, determinism, partial reset, the map, stand/fall/contacts, errors."""
 
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -224,6 +227,14 @@ def test_step_and_maybe_reset_runs_torch_on_one_thread_and_restores_the_count():
     finally:
         torch.set_num_threads(before)
     assert seen == [("physics", 1), ("reset merge", 1)]
+
+
+def test_importing_the_envs_leaves_omp_num_threads_alone():
+    """Thread counts are the user's: the env sets torch's only around its own ops (test above)."""
+    env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+    code = "import os, glad_rl.envs; print(os.environ.get('OMP_NUM_THREADS'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "None", out.stdout
 
 
 def test_reward_terms_sum_to_reward():
