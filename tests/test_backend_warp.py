@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import torch
 
+from glad_rl.envs.backends import PhysicsBackend
 from glad_rl.envs.backends.mjcpu import MujocoCpuBackend
 from glad_rl.envs.backends.mjwarp import MujocoWarpBackend, default_contact_sizes
 from glad_rl.envs.robots.g1 import STAND_QPOS, build_model
@@ -230,6 +231,23 @@ def test_friction_and_torso_mass_together(backends):
     # The mass changed the motion of envs 0, 1 and 3 (env 2 keeps the nominal mass), far beyond parity.
     moved = (both["cpu"] - friction_only).abs().amax(-1)
     assert moved[2] == 0 and (moved[[0, 1, 3]] > 100 * QPOS_TOL).all(), moved.tolist()
+
+
+def test_both_backends_implement_the_protocol_and_close_for_good(plane_model):
+    cpu = MujocoCpuBackend(plane_model, 1, 1)
+    warp = MujocoWarpBackend(plane_model, 1, 1, device="cpu")
+    ctrl = torch.tensor(STAND_QPOS[7:])[None]
+    for b in (cpu, warp):
+        assert isinstance(b, PhysicsBackend)
+        b.step(ctrl)
+        b.close()
+        b.close()  # idempotent
+    with pytest.raises(RuntimeError, match="shutdown"):
+        cpu.step(ctrl)
+    with pytest.raises(RuntimeError, match="closed"):
+        warp.step(ctrl)
+    with pytest.raises(RuntimeError, match="closed"):
+        warp.set_state(torch.ones(1, dtype=torch.bool), warp.qpos, warp.qvel)
 
 
 def test_overflow_is_reported(plane_model):

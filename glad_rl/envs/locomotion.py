@@ -142,8 +142,7 @@ class G1LocomotionEnv(EnvBase):
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Release the backend's resources (e.g. the CPU rollout thread pool)."""
-        if hasattr(self.backend, "close"):  # EnvBase starts with is_closed=True, so no guard on it
-            self.backend.close()
+        self.backend.close()  # idempotent; EnvBase starts with is_closed=True, so no guard on that
         super().close(raise_if_closed=raise_if_closed)
 
     # -- physics state -> quantities ---------------------------------------------------------------------

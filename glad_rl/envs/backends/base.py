@@ -85,3 +85,10 @@ class PhysicsBackend(Protocol):
     def set_torso_mass(self, mass_kg: torch.Tensor) -> None:
         """Mass of the torso body per env, (num_envs,) kg (the randomised value, not an offset)."""
         ...
+
+    def close(self) -> None:
+        """Release what the backend holds besides memory (threads, device graphs); idempotent.
+
+        Stepping or setting state afterwards raises a RuntimeError.
+        """
+        ...

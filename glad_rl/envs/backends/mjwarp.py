@@ -323,6 +323,12 @@ class MujocoWarpBackend:
         self._overflow.zero_()
         return n_over
 
+    def close(self) -> None:
+        """Drop the CUDA graphs and the warp model and data (their memory goes with the last view);
+        idempotent. Later physics calls raise a RuntimeError."""
+        self._graphs.clear()
+        self._m = self._d = None
+
     # -- internals ---------------------------------------------------------------------------------
     def _per_env(self, value: torch.Tensor, name: str) -> torch.Tensor:
         if value.shape != (self.num_envs,):
@@ -366,6 +372,8 @@ class MujocoWarpBackend:
 
     def _run(self, work) -> None:
         """Run warp ``work`` (see :meth:`_launch`) after pending torch work and before later torch work."""
+        if self._d is None:
+            raise RuntimeError("this MujocoWarpBackend is closed")
         if self._stream is None:
             with wp.ScopedDevice(self._wp_device):
                 self._launch(work)
