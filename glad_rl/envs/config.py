@@ -152,8 +152,7 @@ class EnvConfig:
     course_seed: int = 0  # eval: course seed
     check_action: bool = True  # raise on a non-finite action (one host sync per step)
     # torch.compile the tensor math of a step, a reset and a respawn, one graph each: fuses a few
-    # hundred small ops; the first reset and step pay the compile (~20 s on a 2-core CPU with an empty
-    # inductor cache). See BENCHMARKS.md.
+    # hundred small ops; the first reset and step pay the compile (docs/BENCHMARKS.md has its cost).
     compile_math: bool = False
     # Observation keys (contract names).
     proprio_key: str = "proprio"

@@ -16,10 +16,8 @@ def single_threaded_torch(device: torch.device | str) -> Iterator[None]:
 
     The env's tensors are small (N x 693 map points) and gain nothing from threads, while torch's
     OpenMP workers keep spinning for a while after each parallel op and steal the cores
-    ``mujoco.rollout`` steps on. Measured on 2 cores at 16 envs: ``backend.step`` ~30% slower with
-    2 torch threads inside the env's ``_step``; with the env's own ops on 1 thread but torchrl's
-    bookkeeping around them on 2, a whole ``step_and_maybe_reset`` was still ~10% slower than with
-    all of it on 1 (see docs/BENCHMARKS.md). A no-op for other devices.
+    ``mujoco.rollout`` steps on; so the whole env call, torchrl's bookkeeping included, runs on one
+    thread (docs/BENCHMARKS.md, "Env speed on CPU", has the A/B runs). A no-op for other devices.
     """
     if torch.device(device).type != "cpu":
         yield

@@ -47,9 +47,9 @@ _PER_WORLD_FIELDS = ("pair_friction", "body_mass", "body_subtreemass",
 # Data.overflow bits: buffers too small (contacts or constraints dropped: warned, counted), solver
 # iteration caps reached (the solution is less converged: counted only), and height-field pairs with
 # more than MJ_MAXCONPAIR (50) prisms in contact (counted only: MuJoCo C caps the prism search the same
-# way, picking the pair's contacts from the first 50; no buffer size changes it). On the H100 run of
-# benchmarks/env_gpu.py ~40% of worlds set the HFIELD bit (fallen robots lying on 2 cm cells) with
-# contact buffers at under 6% of their size.
+# way, picking the pair's contacts from the first 50; no buffer size changes it). Fallen robots lying on
+# fine height-field cells set the HFIELD bit routinely, with the contact buffers far from full
+# (docs/BENCHMARKS.md, "Warp backend benchmarks"), so a warning there would only be noise.
 _SOLVER_LIMITS = int(mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS)
 _HFIELD_CAP = int(mjw.OverflowType.HFIELD)
 _BUFFER_OVERFLOWS = int(mjw.OverflowType.ALL) & ~(_SOLVER_LIMITS | _HFIELD_CAP)
