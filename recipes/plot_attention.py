@@ -1,16 +1,17 @@
 """Attention pictures like the paper's Fig. 7: global (yellow) and local (red) weights on several terrains.
 
-    python recipes/plot_attention.py --checkpoint runs/glad/checkpoints/last.pt --out runs/attention
-    python recipes/plot_attention.py --encoder glad --out /tmp/attention   # fresh encoder (smoke test)
+    python recipes/plot_attention.py --checkpoint runs/glad/checkpoints/last.pt --out runs/attention.png
+    python recipes/plot_attention.py --encoder glad --out /tmp/attention.png   # fresh encoder (smoke test)
 
 For every terrain of ``--terrains`` the policy walks ``--steps`` policy steps from a reset; the last
 observation's map, global weights, local MHA weights (heads averaged) and feet are drawn, one panel per
-terrain (training-layout tiles: one panel per terrain type at ``--level``). Writes ``attention.png``.
+terrain (training-layout tiles: one panel per terrain type at ``--level``), in the picture file ``--out``.
 """
 
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -18,6 +19,7 @@ from tensordict import TensorDict
 from glad_rl.eval.plots import collect_panels, plot_attention
 from glad_rl.eval.recorder import AttentionProbe
 
+PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
 COURSE_TITLES = {"a": "course a: stones, double -> single row", "b": "course b: single row, offsets",
                  "c": "course c: random pillars", "d": "course d: sinusoidal pillars"}
 
@@ -37,8 +39,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
     p.add_argument("--device", default="cpu")
     p.add_argument("--columns", type=int, default=4)
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", default="attention.png",
+                   help=f"the picture file, {', '.join(PICTURE_SUFFIXES)}; its directory is created "
+                        "(default attention.png)")
     args = p.parse_args(argv)
+    if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES or Path(args.out).is_dir():
+        p.error(f"--out names the picture file, ending in one of {', '.join(PICTURE_SUFFIXES)}; "
+                f"got {args.out!r}")
     args.terrains = [t.strip() for t in args.terrains.split(",") if t.strip()]
     bad = [t for t in args.terrains if t not in ("flat", "layout", *COURSE_TITLES)]
     if bad:
@@ -86,7 +93,7 @@ def main(argv=None) -> str:
             titles = ["flat ground" if terrain == "flat" else COURSE_TITLES[terrain]]
         panels += collect_panels(module, probe, env, titles, args.steps, label=label)
         env.close()
-    path = plot_attention(panels, f"{args.out}/attention.png", columns=args.columns)
+    path = plot_attention(panels, args.out, columns=args.columns)
     print(f"wrote {path}")
     return str(path)
 

@@ -29,8 +29,12 @@ def test_plot_attention_from_a_fresh_encoder(tmp_path):
 def test_plot_attention_recipe_smoke(tmp_path):
     import recipes.plot_attention as recipe
 
+    out = tmp_path / "pictures" / "fig.png"
     path = recipe.main(["--encoder", "glad", "--terrains", "flat,b", "--steps", "2", "--stage", "1",
-                        "--out", str(tmp_path)])
-    assert path.endswith("attention.png") and (tmp_path / "attention.png").stat().st_size > 10_000
+                        "--out", str(out)])
+    assert path == str(out) and out.is_file() and out.stat().st_size > 10_000  # the file, not a directory
     with pytest.raises(SystemExit):
-        recipe.parse_args(["--encoder", "glad", "--terrains", "moon", "--out", str(tmp_path)])
+        recipe.parse_args(["--encoder", "glad", "--terrains", "moon"])
+    for not_a_file in (str(tmp_path / "attention"), str(tmp_path)):  # no picture suffix / a directory
+        with pytest.raises(SystemExit):
+            recipe.parse_args(["--encoder", "glad", "--out", not_a_file])

@@ -70,7 +70,8 @@ def _markers(ax, xy: np.ndarray, weights: np.ndarray, colour: str, label: str) -
 
 
 def plot_attention(panels: list[AttentionPanel], path: str | Path, columns: int = 4) -> Path:
-    """Draw ``panels`` in a grid and save a PNG at ``path``; returns the path."""
+    """Draw ``panels`` in a grid and save the picture at ``path`` (format from its suffix, e.g. PNG);
+    returns the path."""
     if not panels:
         raise ValueError("no attention panels to plot")
     if columns < 1:
