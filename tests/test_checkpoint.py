@@ -15,6 +15,7 @@ from glad_rl.training import (
     save_checkpoint,
     small_demo_config,
 )
+from glad_rl.training.checkpoint import iteration_checkpoint_name, prune_checkpoints
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +52,24 @@ def test_other_encoder_is_rejected(trained):
 def test_non_checkpoint_files_are_rejected(tmp_path):
     text = tmp_path / "notes.pt"
     text.write_text("not a checkpoint")
-    with pytest.raises(ValueError, match="not a glad_rl checkpoint"):
+    with pytest.raises(ValueError, match="not a glad_rl checkpoint") as err:
         load_checkpoint(text)
+    assert "weights_only" not in str(err.value)  # torch's advice to unpickle arbitrary code is not passed on
+    random_bytes = tmp_path / "random.pt"
+    random_bytes.write_bytes(bytes(range(256)) * 8)
+    with pytest.raises(ValueError, match="not a glad_rl checkpoint") as err:
+        load_checkpoint(random_bytes)
+    assert "weights_only" not in str(err.value)
+    empty = tmp_path / "empty.pt"  # what a write killed before its first byte leaves
+    empty.touch()
+    with pytest.raises(ValueError, match="the file is empty"):
+        load_checkpoint(empty)
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    with pytest.raises(ValueError, match="is a directory; pass a checkpoint file$"):
+        load_checkpoint(tmp_path / "run")
+    save_checkpoint({"encoder": "glad"}, tmp_path / "run" / "checkpoints" / "last.pt")
+    with pytest.raises(ValueError, match=r"is a directory; pass a checkpoint file such as .*last\.pt"):
+        load_checkpoint(tmp_path / "run")
     other = tmp_path / "weights.pt"
     torch.save({"weight": torch.zeros(3)}, other)
     with pytest.raises(ValueError, match="not a glad_rl checkpoint"):
@@ -63,6 +80,32 @@ def test_non_checkpoint_files_are_rejected(tmp_path):
         load_checkpoint(incomplete)
     with pytest.raises(FileNotFoundError):
         load_checkpoint(tmp_path / "absent.pt")
+
+
+def test_prune_keeps_the_newest_and_the_multiples(tmp_path):
+    for i in range(1, 13):
+        (tmp_path / iteration_checkpoint_name(i)).write_bytes(b"x")
+    (tmp_path / "last.pt").write_bytes(b"x")
+    (tmp_path / "iter_000013.pt.tmp").touch()  # a write that was killed
+    removed = prune_checkpoints(tmp_path, newest=10, keep_last=2, keep_every=4)
+    left = sorted(p.name for p in tmp_path.iterdir())
+    # 9, 10 newest; 4, 8 multiples; 11, 12 are after `newest` (another branch of a resumed run): kept
+    assert left == ["iter_000004.pt", "iter_000008.pt", "iter_000009.pt", "iter_000010.pt", "iter_000011.pt",
+                    "iter_000012.pt", "last.pt"]
+    assert len(removed) == 7
+    prune_checkpoints(tmp_path, newest=12, keep_last=1, keep_every=0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["iter_000012.pt", "last.pt"]
+
+
+def test_save_leaves_no_temporary_file_when_interrupted(tmp_path, monkeypatch):
+    def interrupted_save(obj, f):
+        open(f, "wb").write(b"half")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", interrupted_save)
+    with pytest.raises(KeyboardInterrupt):
+        save_checkpoint({"encoder": "glad"}, tmp_path / "last.pt")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_load_policy_reproduces_trained_actor(trained):

@@ -148,6 +148,51 @@ def test_ctrl_c_saves_last_finished_iteration(tmp_path):
 
 
 @pytest.mark.slow
+def test_ctrl_c_during_a_checkpoint_write_saves_that_iteration(tmp_path, monkeypatch, capsys):
+    import glad_rl.training.checkpoint as checkpoint
+
+    trainer = build_trainer(tiny_cfg(tmp_path, iterations=3, checkpoint_every=1))
+    real_save, hit = torch.save, []
+
+    def save(obj, f):
+        if Path(f).name == "iter_000002.pt.tmp" and not hit:
+            hit.append(f)
+            Path(f).write_bytes(b"half")
+            raise KeyboardInterrupt
+        real_save(obj, f)
+
+    monkeypatch.setattr(checkpoint.torch, "save", save)
+    assert trainer.train(progress=False) == "interrupted"
+    assert hit and "saved the state after iteration 2" in capsys.readouterr().out
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] == 2
+    assert load_checkpoint(tmp_path / "checkpoints" / "iter_000002.pt")["iteration"] == 2
+    assert not list((tmp_path / "checkpoints").glob("*.tmp"))
+
+
+@pytest.mark.slow
+def test_ctrl_c_before_the_first_iteration_writes_nothing(tmp_path, monkeypatch, capsys):
+    trainer = build_trainer(tiny_cfg(tmp_path))
+
+    def interrupted_rollout():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(trainer.collector, "rollout", interrupted_rollout)
+    assert trainer.train(progress=False) == "interrupted"
+    assert "nothing saved" in capsys.readouterr().out
+    assert not (tmp_path / "checkpoints").exists()
+
+
+@pytest.mark.slow
+def test_checkpoint_retention_and_stale_temporaries(tmp_path):
+    (tmp_path / "checkpoints").mkdir()
+    (tmp_path / "checkpoints" / "iter_000003.pt.tmp").touch()  # a 0-byte leftover of a killed write
+    trainer = build_trainer(tiny_cfg(tmp_path, iterations=5, checkpoint_every=1, keep_last=2, keep_every=2))
+    assert trainer.train(progress=False) == "done"
+    names = sorted(p.name for p in (tmp_path / "checkpoints").iterdir())
+    assert names == ["iter_000002.pt", "iter_000004.pt", "iter_000005.pt", "last.pt"]
+
+
+@pytest.mark.slow
 def test_return_improves_on_flat_ground(tmp_path):
     """Seeded, loose: PPO on the real env raises the mean return of its last iterations over its first.
 

@@ -59,7 +59,8 @@ def test_gaussian_kl_is_exact():
 
 
 @pytest.mark.parametrize("field,value", [("num_envs", 0), ("stage", 3), ("backend", "gpu"),
-                                         ("logger", "wandb"), ("iterations", 0)])
+                                         ("logger", "wandb"), ("iterations", 0), ("keep_last", 0),
+                                         ("keep_every", -1)])
 def test_train_config_rejects_bad_values(field, value):
     cfg = TrainConfig()
     setattr(cfg, field, value)

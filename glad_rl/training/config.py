@@ -66,6 +66,10 @@ class TrainConfig:
     seed: int = 42  # paper: one fixed seed for all methods
     out: str = "runs/glad"
     checkpoint_every: int = 500
+    # Retention of <out>/checkpoints/iter_XXXXXX.pt (last.pt is always kept): the keep_last newest, plus
+    # every one whose iteration is a multiple of keep_every (0: none).
+    keep_last: int = 5
+    keep_every: int = 1000
     # Restart every episode after each checkpoint, so --resume continues bit-exactly (the env's physics
     # state is not in the checkpoint). Off by default: the restarts cap episodes at checkpoint_every x
     # steps_per_env steps and reset all robots at once (seen as a saw-tooth in episode length on the H100
@@ -86,9 +90,12 @@ class TrainConfig:
             raise ValueError(f"unknown logger {self.logger!r}; choose one of {LOGGER_NAMES}")
         if self.stage not in (1, 2):
             raise ValueError(f"stage must be 1 or 2, got {self.stage}")
-        for name in ("num_envs", "iterations", "checkpoint_every"):
+        for name in ("num_envs", "iterations", "checkpoint_every", "keep_last"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.keep_every < 0:
+            raise ValueError(f"TrainConfig.keep_every must be >= 0 (0: keep no extra checkpoints), "
+                             f"got {self.keep_every}")
         if self.init_from is not None and self.resume is not None:
             raise ValueError("pass either init_from or resume, not both")
 

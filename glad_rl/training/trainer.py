@@ -24,7 +24,12 @@ from torchrl.objectives.value import GAE
 from glad_rl.collectors import RolloutCollector, TorchRLRollouts
 from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
-from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
+from glad_rl.training.checkpoint import (
+    iteration_checkpoint_name,
+    load_checkpoint,
+    prune_checkpoints,
+    save_checkpoint,
+)
 from glad_rl.training.config import TrainConfig
 from glad_rl.training.distributed import Distributed
 from glad_rl.training.metrics import EpisodeTracker, rollout_metrics
@@ -234,17 +239,19 @@ class PPOTrainer:
         """Run until ``iterations`` (total, default ``cfg.iterations``) are done.
 
         Returns ``"done"``, ``"interrupted"`` (Ctrl-C in a single process, or :meth:`request_stop`:
-        checkpoint of the last finished iteration written) or ``"nan"`` (nothing written after the
-        failure; the last good checkpoint stays). Ranks of a distributed run return the same status at
-        the same iteration; only rank 0 prints, logs and writes.
+        checkpoint of the last finished iteration written, nothing when no iteration finished) or
+        ``"nan"`` (nothing written after the failure; the last good checkpoint stays). Ranks of a
+        distributed run return the same status at the same iteration; only rank 0 prints, logs and writes.
         """
         from tqdm import tqdm
 
         total = self.cfg.iterations if iterations is None else iterations
         main = self.dist.is_main
         bar = tqdm(total=total, initial=self.iteration, disable=not (progress and main), dynamic_ncols=True)
-        # A single process keeps a snapshot of every finished iteration, because Ctrl-C may land anywhere.
-        # Ranks of a distributed run stop only between iterations, together (request_stop), so need none.
+        # A single process keeps a snapshot of every finished iteration, because Ctrl-C may land anywhere
+        # (in a checkpoint write too). Ranks of a distributed run stop only between iterations, together
+        # (request_stop), so need none.
+        start = self.iteration
         boundary = None if self.dist.active else self._snapshot()
         try:
             while self.iteration < total:
@@ -264,22 +271,26 @@ class PPOTrainer:
                 saved = self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total
                 if saved:
                     self.dist.check_replicas_equal(self._replicated())
-                    self.save(self._snapshot())
+                snapshot = self._snapshot() if saved or boundary is not None else None
+                boundary = snapshot  # before the write: an interrupt during it saves this iteration
+                if saved:
+                    self.save(snapshot)
                     if self.cfg.exact_resume:  # a resumed run then starts from exactly this env state
                         self.restart_episodes()
                 if self.dist.any(self._stop_requested):
                     if not saved:
-                        self.save(self._snapshot())
+                        self.save(self._snapshot() if snapshot is None else snapshot)
                     self._say(f"\ninterrupted: saved the state after iteration {self.iteration} "
                               f"to {self.last_path}")
                     bar.close()
                     return "interrupted"
-                if boundary is not None:
-                    boundary = self._snapshot()
         except KeyboardInterrupt:
             bar.close()
             if boundary is None:  # a rank of a distributed run: the others cannot follow mid-iteration
                 raise
+            if boundary["iteration"] == start:
+                print(f"\ninterrupted before iteration {start + 1} finished: nothing saved")
+                return "interrupted"
             self.save(boundary)
             print(f"\ninterrupted: saved the state after iteration {boundary['iteration']} "
                   f"to {self.last_path}")
@@ -353,12 +364,16 @@ class PPOTrainer:
                 "world_size": self.dist.world_size, "rank_states": rank_states}
 
     def save(self, snapshot: dict | None = None) -> Path | None:
-        """Write ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` (rank 0; others: None)."""
+        """Write ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` (rank 0; others: None),
+        then drop the iteration checkpoints ``cfg.keep_last`` / ``cfg.keep_every`` do not keep
+        (:func:`~glad_rl.training.checkpoint.prune_checkpoints`)."""
         snapshot = self._snapshot() if snapshot is None else snapshot
         if not self.dist.is_main:
             return None
-        path = save_checkpoint(snapshot, self.out / "checkpoints" / f"iter_{snapshot['iteration']:06d}.pt")
+        directory = self.out / "checkpoints"
+        path = save_checkpoint(snapshot, directory / iteration_checkpoint_name(snapshot["iteration"]))
         save_checkpoint(snapshot, self.last_path)
+        prune_checkpoints(directory, snapshot["iteration"], self.cfg.keep_last, self.cfg.keep_every)
         return path
 
     def load_policy_weights(self, state: dict, extra_states: dict[str, dict] | None = None) -> None:
