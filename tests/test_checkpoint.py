@@ -131,9 +131,42 @@ def test_recipe_resume_takes_the_checkpoint_config(trained, load_script):
     cfg, demo = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7"]))
     assert not demo and cfg.resume == str(path) and cfg.iterations == 7
     assert cfg.num_envs == 2 and cfg.ppo.steps_per_env == 4 and cfg.terrain == "flat"
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--compile-math"]))
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7",
+                                                        "--compile-math"]))
     assert cfg.env_overrides["compile_math"] is True  # a speed knob: may change on resume
     with pytest.raises(ValueError, match="--num-envs 8 conflicts"):
         recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--num-envs", "8"]))
     with pytest.raises(ValueError, match="'ame'"):
         recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--encoder", "ame"]))
+
+
+def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_path, monkeypatch, capsys):
+    recipe = load_script("recipes/ppo_glad.py")
+    _, path = trained
+    run, other, cwd = path.parent.parent, tmp_path / "other", tmp_path / "cwd"
+    (other / "logs").mkdir(parents=True)
+    (other / "logs" / "episode_return.csv").write_text("1,0.5\n")
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    cases = [
+        (["--init-from", str(path), "--encoder", "ame", "--out", "new"],
+         f"--init-from: '{path}' holds a 'glad' policy, but encoder 'ame' was requested"),
+        (["--resume", str(path), "--init-from", str(path)], "--init-from cannot be combined with --resume"),
+        (["--resume", str(path), "--paper-scale"], "--paper-scale cannot be combined with --resume"),
+        (["--resume", str(path)], "is at iteration 1, so its --iterations 1 leaves nothing to train"),
+        (["--resume", str(path), "--iterations", "1"], "so --iterations 1 leaves nothing to train"),
+        (["--resume", str(run)], f"is a directory; pass a checkpoint file such as '{path}'"),
+        (["--out", str(run)], f"--out {run} already holds a run ({run / 'checkpoints'}); continue it with "
+                              f"--resume {path} --iterations N, or pass another --out"),
+        (["--resume", str(path), "--iterations", "3", "--out", str(other)],  # another run's directory
+         f"--out {other} already holds a run ({other / 'logs'}); pass another --out"),
+    ]
+    for argv, message in cases:
+        with pytest.raises(SystemExit) as exit_info:
+            recipe.main(argv)
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and message in err and err.count("\n") == 1, (argv, err)
+    assert list(cwd.iterdir()) == []
+    # Resuming writes into the run's own directory: allowed.
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "3"]))
+    recipe.check_config(cfg)

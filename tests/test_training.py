@@ -53,6 +53,13 @@ def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsy
         lines = (run / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
         assert len(lines) == small_demo_config().iterations, name
     assert list((run / "logs" / "scalars" / "reward_terms").glob("*.csv"))
+    # The same command again would mix a second run into runs/demo: refused in one line, nothing touched.
+    before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
+    with pytest.raises(SystemExit) as exit_info:
+        load_script("recipes/ppo_glad.py").main([])
+    assert exit_info.value.code == 2
+    assert "--out runs/demo already holds a run" in capsys.readouterr().err
+    assert {p: p.stat().st_mtime_ns for p in run.rglob("*")} == before
 
 
 @pytest.mark.slow
@@ -245,5 +252,5 @@ def test_sigterm_stops_the_recipe_and_keeps_a_checkpoint(tmp_path):
     proc.send_signal(signal.SIGTERM)
     out = proc.communicate(timeout=120)[0]
     assert proc.returncode == 1, out  # the recipe exits 0 only for a finished run
-    assert "interrupted: saved the state after iteration" in out
+    assert out.count("interrupted") == 1 and "interrupted: saved the state after iteration" in out
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] >= 9

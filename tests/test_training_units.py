@@ -2,11 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
 
 from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
+from glad_rl.training.config import COURSE_NAMES, ENCODER_NAMES, ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_normalizer_matches_batch_statistics_and_is_frozen_between_updates():
@@ -98,6 +106,79 @@ def test_recipe_flags_build_typed_config(load_script):
     assert cfg.env_overrides == {"compile_math": True}
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
+
+
+def test_config_name_copies_match_their_owners():
+    from glad_rl.envs.scene import COURSE_COMMANDS
+    from glad_rl.modules import ENCODERS
+
+    assert ENCODER_NAMES == tuple(sorted(ENCODERS)) and COURSE_NAMES == tuple(sorted(COURSE_COMMANDS))
+
+
+def test_config_error_spells_fields_either_way():
+    cfg = TrainConfig(num_envs=2, ppo=PPOConfig(steps_per_env=3, minibatches=7))
+    with pytest.raises(ConfigError) as err:
+        cfg.validate()
+    assert str(err.value) == ("PPOConfig.minibatches 7 is more than the 6 samples of a rollout "
+                              "(TrainConfig.num_envs 2 x PPOConfig.steps_per_env 3)")
+    assert err.value.spelled(lambda f: f"--{f.replace('_', '-')}") == (
+        "--minibatches 7 is more than the 6 samples of a rollout (--num-envs 2 x --steps-per-env 3)")
+
+
+@pytest.mark.parametrize("text,value", [("true", True), ("Yes", True), ("1", True), ("on", True),
+                                        ("false", False), ("NO", False), ("0", False), ("off", False)])
+def test_recipe_bool_flags_parse(load_script, text, value):
+    recipe = load_script("recipes/ppo_glad.py")
+    assert recipe.parse_args(["--adaptive-lr", text]).adaptive_lr is value
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--adaptive-lr", "ture"], "argument --adaptive-lr: expected true or false, got 'ture'"),
+    (["--terrain", "moon"], "argument --terrain: invalid choice: 'moon' (choose from 'curriculum', 'flat'"),
+    (["--num-envs", "0"], "--num-envs must be >= 1, got 0"),
+    (["--gamma", "1.5"], "--gamma must be in [0, 1], got 1.5"),
+    (["--lr-min", "0.1"], "--lr-min 0.1 is above --lr-max 0.01"),
+    (["--minibatches", "500"], "--minibatches 500 is more than the 96 samples of a rollout (--num-envs 4 x"),
+    (["--keep-every", "-1"], "--keep-every must be >= 0"),
+    (["--device", "gpu"], "--device 'gpu' is not a torch device"),
+    (["--init-from", "absent.pt"], "--init-from: checkpoint 'absent.pt' does not exist"),
+    (["--resume", "absent.pt"], "--resume: checkpoint 'absent.pt' does not exist"),
+])
+def test_recipe_refuses_bad_flags_in_one_line_before_building(load_script, tmp_path, monkeypatch, capsys,
+                                                              argv, message):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as exit_info:
+        load_script("recipes/ppo_glad.py").main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and message in err, err
+    assert err.count("\n") == 1 and "Traceback" not in err and "None" not in err
+    assert list(tmp_path.iterdir()) == []  # nothing was built or written
+
+
+def test_recipe_help_is_fast_and_shows_every_default(load_script):
+    """--help imports no torch (it took 8.5 s when it did) and shows each flag's demo / paper default."""
+    recipe = load_script("recipes/ppo_glad.py")
+    code = ("import runpy, sys\nsys.argv = ['ppo_glad.py', '--help']\ntry:\n"
+            f"    runpy.run_path({str(ROOT / 'recipes' / 'ppo_glad.py')!r}, run_name='__main__')\n"
+            "except SystemExit:\n    pass\nprint('torch imported:', 'torch' in sys.modules)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**os.environ, "COLUMNS": "250"}).stdout
+    assert out.rstrip().endswith("torch imported: False"), out[-300:]
+    text = " ".join(out.split())
+    assert "robots (per rank with --distributed) (demo 4, --paper-scale 4096)" in text
+    assert "test course a-d (demo flat, --paper-scale curriculum)" in text
+    for name, help_text in recipe.PPO_HELP.items():
+        flag = "--" + name.replace("_", "-")
+        assert f"{help_text} {recipe._defaults(name)}" in text and flag in text, name
+    assert "--minibatches MINIBATCHES minibatches per epoch" in text and "(demo 2, --paper-scale 4)" in text
+    assert "--adaptive-lr BOOL adapt the learning rate" in text and "(default true)" in text
+
+
+def test_demo_time_is_stated_once_the_same_way(load_script):
+    doc = " ".join(load_script("recipes/ppo_glad.py").__doc__.split())
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    sentence = "It takes about 10 s on 2 idle cores and over a minute when other jobs keep them busy"
+    assert sentence in doc and sentence in readme
 
 
 def test_plot_training_overlays_runs(tmp_path, load_script):

@@ -1,7 +1,13 @@
-"""Rollout collection for batched on-device envs."""
+"""Rollout collection for batched on-device envs (the classes load on first use, without torch before)."""
 
-from glad_rl.collectors.rollout import RolloutCollector, TorchRLRollouts, make_torchrl_collector
+import importlib
 
 COLLECTORS = ("torchrl", "lean")
 
 __all__ = ["COLLECTORS", "RolloutCollector", "TorchRLRollouts", "make_torchrl_collector"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        return getattr(importlib.import_module(f"{__name__}.rollout"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

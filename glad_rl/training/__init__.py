@@ -1,15 +1,31 @@
-"""PPO training: typed configs, the trainer, checkpoints, the observation normaliser."""
+"""PPO training: typed configs, the trainer, checkpoints, the observation normaliser.
 
-from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
-from glad_rl.training.build import NORM_KEYS, build_trainer, make_logger, make_training_env
-from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
-from glad_rl.training.config import BACKEND_NAMES, LOGGER_NAMES, PPOConfig, TrainConfig, small_demo_config
-from glad_rl.training.distributed import Distributed, init_distributed
-from glad_rl.training.normalizer import RunningObsNorm
-from glad_rl.training.policy import load_policy
-from glad_rl.training.trainer import NonFiniteError, PPOTrainer
+Names load on first use (PEP 562), so that :mod:`glad_rl.training.config`, all the recipe's ``--help``
+reads, imports without torch.
+"""
 
-__all__ = ["AdaptiveKLSchedule", "BACKEND_NAMES", "Distributed", "LOGGER_NAMES", "NORM_KEYS",
-           "NonFiniteError", "PPOConfig", "PPOTrainer", "RunningObsNorm", "TrainConfig", "build_trainer",
-           "gaussian_kl", "init_distributed", "load_checkpoint", "load_policy", "make_logger",
-           "make_training_env", "save_checkpoint", "small_demo_config"]
+import importlib
+
+_WHERE = {
+    "AdaptiveKLSchedule": "adaptive_lr", "gaussian_kl": "adaptive_lr",
+    "NORM_KEYS": "build", "build_trainer": "build", "make_logger": "build", "make_training_env": "build",
+    "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
+    "BACKEND_NAMES": "config", "ConfigError": "config", "LOGGER_NAMES": "config", "PPOConfig": "config",
+    "TrainConfig": "config", "small_demo_config": "config",
+    "Distributed": "distributed", "init_distributed": "distributed",
+    "RunningObsNorm": "normalizer",
+    "load_policy": "policy",
+    "NonFiniteError": "trainer", "PPOTrainer": "trainer",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

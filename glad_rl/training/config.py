@@ -9,10 +9,39 @@ PPO locomotion on thousands of parallel robots; the run-scale defaults follow th
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
+
+from glad_rl.collectors import COLLECTORS
 
 BACKEND_NAMES = ("cpu", "warp")
 LOGGER_NAMES = ("csv", "tensorboard")
+# Copies of glad_rl.modules.ENCODERS' keys and glad_rl.envs.scene.COURSE_COMMANDS' keys (a test holds
+# them equal), so that this module, and the recipe's --help, load without torch.
+ENCODER_NAMES = ("ame", "ame_gc", "glad", "glad_no_global", "glad_no_local")
+COURSE_NAMES = ("a", "b", "c", "d")
+
+
+class ConfigError(ValueError):
+    """A bad config value, with the fields it is about kept apart from the text.
+
+    ``template`` names the fields as ``{placeholder}`` s and ``fields`` maps each placeholder to
+    ``"Owner.field"``, so the one error reads ``TrainConfig.num_envs must be >= 1, got 0`` as a
+    ``str`` and ``--num-envs must be >= 1, got 0`` from ``spelled(lambda f: "--" + f.replace("_", "-"))``.
+    """
+
+    def __init__(self, template: str, **fields: str):
+        self.template, self.fields = template, fields
+        super().__init__(template.format(**fields))
+
+    def spelled(self, spell: Callable[[str], str]) -> str:
+        """The message with every field written as ``spell(field_name)`` (the name without its owner)."""
+        return self.template.format(**{k: spell(v.rsplit(".", 1)[-1]) for k, v in self.fields.items()})
+
+
+def _text(value) -> str:
+    """``repr(value)`` safe inside a :class:`ConfigError` template."""
+    return repr(value).replace("{", "{{").replace("}", "}}")
 
 
 @dataclass
@@ -38,18 +67,23 @@ class PPOConfig:
     collector: str = "torchrl"  # torchrl's Collector, or "lean" (glad_rl.collectors.RolloutCollector)
 
     def validate(self) -> None:
+        """Raise a :class:`ConfigError` naming the first bad field."""
+        def bad(template: str, *names: str) -> ConfigError:
+            return ConfigError(template, **{n: f"PPOConfig.{n}" for n in names})
+
         for name in ("steps_per_env", "epochs", "minibatches"):
             if getattr(self, name) < 1:
-                raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise bad(f"{{{name}}} must be >= 1, got {_text(getattr(self, name))}", name)
         for name in ("clip_epsilon", "lr", "lr_min", "lr_max", "desired_kl", "max_grad_norm"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"PPOConfig.{name} must be > 0, got {getattr(self, name)}")
-        if not 0 <= self.gamma <= 1 or not 0 <= self.lmbda <= 1:
-            raise ValueError(f"need 0 <= gamma <= 1, 0 <= lmbda <= 1: gamma={self.gamma}, lmbda={self.lmbda}")
-        if self.collector not in ("torchrl", "lean"):
-            raise ValueError(f"unknown collector {self.collector!r}; choose torchrl or lean")
+                raise bad(f"{{{name}}} must be > 0, got {_text(getattr(self, name))}", name)
+        for name in ("gamma", "lmbda"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise bad(f"{{{name}}} must be in [0, 1], got {_text(getattr(self, name))}", name)
+        if self.collector not in COLLECTORS:
+            raise bad(f"{{collector}} must be one of {COLLECTORS}, got {_text(self.collector)}", "collector")
         if self.lr_min > self.lr_max:
-            raise ValueError(f"lr_min={self.lr_min} > lr_max={self.lr_max}")
+            raise bad(f"{{lr_min}} {self.lr_min} is above {{lr_max}} {self.lr_max}", "lr_min", "lr_max")
 
 
 @dataclass
@@ -83,21 +117,29 @@ class TrainConfig:
     ppo: PPOConfig = field(default_factory=PPOConfig)
 
     def validate(self) -> None:
+        """Raise a :class:`ConfigError` naming the first bad field (files are not looked at)."""
+        def bad(template: str, *names: str) -> ConfigError:
+            return ConfigError(template, **{n: f"{'PPOConfig' if n in _PPO_FIELDS else 'TrainConfig'}.{n}"
+                                            for n in names})
+
         self.ppo.validate()
-        if self.backend not in BACKEND_NAMES:
-            raise ValueError(f"unknown backend {self.backend!r}; choose one of {BACKEND_NAMES}")
-        if self.logger not in LOGGER_NAMES:
-            raise ValueError(f"unknown logger {self.logger!r}; choose one of {LOGGER_NAMES}")
-        if self.stage not in (1, 2):
-            raise ValueError(f"stage must be 1 or 2, got {self.stage}")
+        for name, valid in (("encoder", ENCODER_NAMES), ("backend", BACKEND_NAMES), ("logger", LOGGER_NAMES),
+                            ("stage", (1, 2)), ("terrain", (None, "flat", *COURSE_NAMES))):
+            if getattr(self, name) not in valid:
+                raise bad(f"{{{name}}} must be one of {valid}, got {_text(getattr(self, name))}", name)
         for name in ("num_envs", "iterations", "checkpoint_every", "keep_last"):
             if getattr(self, name) < 1:
-                raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+                raise bad(f"{{{name}}} must be >= 1, got {_text(getattr(self, name))}", name)
         if self.keep_every < 0:
-            raise ValueError(f"TrainConfig.keep_every must be >= 0 (0: keep no extra checkpoints), "
-                             f"got {self.keep_every}")
+            raise bad(f"{{keep_every}} must be >= 0 (0: keep no extra checkpoints), got {self.keep_every}",
+                      "keep_every")
+        samples = self.num_envs * self.ppo.steps_per_env
+        if self.ppo.minibatches > samples:
+            raise bad(f"{{minibatches}} {self.ppo.minibatches} is more than the {samples} samples of a "
+                      f"rollout ({{num_envs}} {self.num_envs} x {{steps_per_env}} {self.ppo.steps_per_env})",
+                      "minibatches", "num_envs", "steps_per_env")
         if self.init_from is not None and self.resume is not None:
-            raise ValueError("pass either init_from or resume, not both")
+            raise bad("pass either {init_from} or {resume}, not both", "init_from", "resume")
 
     def to_dict(self) -> dict:
         """Plain dict (str / int / float / bool / None / dict) for checkpoints and logs."""
@@ -108,6 +150,9 @@ class TrainConfig:
         d = dict(d)
         ppo = PPOConfig(**d.pop("ppo", {}))
         return cls(**d, ppo=ppo)
+
+
+_PPO_FIELDS = {f.name for f in dataclasses.fields(PPOConfig)}
 
 
 def small_demo_config(**overrides) -> TrainConfig:

@@ -1,0 +1,43 @@
+"""What the command-line recipes share: strict flag types and one-line errors.
+
+Light on purpose (no torch), so a recipe's ``--help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import NoReturn
+
+__all__ = ["OneLineErrorParser", "fail", "parse_bool", "plural"]
+
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def parse_bool(text: str) -> bool:
+    """argparse type for a boolean flag value: true/1/yes/on or false/0/no/off (any case); else an error."""
+    word = text.strip().lower()
+    if word in _TRUE:
+        return True
+    if word in _FALSE:
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    """Print ``prog: error: message`` as one line on stderr and exit with status 2 (argparse's)."""
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    sys.exit(2)
+
+
+class OneLineErrorParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line naming the flag (no usage block), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        fail(self.prog, f"{message} (see --help)")
+
+
+def plural(count: int, noun: str) -> str:
+    """``"1 iteration"``, ``"5 iterations"``."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
+
