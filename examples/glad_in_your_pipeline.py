@@ -23,6 +23,7 @@ iteration after the epochs.
 from __future__ import annotations
 
 import argparse
+import logging
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -205,6 +206,9 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> dict[str, float]:
     """Train; returns the last iteration's statistics (losses, rewards, deterministic-policy reward)."""
     args = parse_args(argv)
+    # The script's output is its iteration lines: torchrl's INFO notes (e.g. on the replay buffer's
+    # storage) go to stdout with ANSI colour codes.
+    logging.getLogger("torchrl").setLevel(logging.WARNING)
     torch.manual_seed(args.seed)  # torch.distributions samples the actions from the global generator
     frames_per_batch = args.num_envs * args.steps_per_env
     actor, critic = make_ppo_models(make_env(args.num_envs, args.seed, args.device), seed=args.seed)

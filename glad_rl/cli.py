@@ -1,6 +1,7 @@
-"""What the command-line recipes share: strict flag types and one-line errors.
+"""What the command-line recipes share: strict flag types, one-line errors, quiet third-party output.
 
-Light on purpose (no torch), so a recipe's ``--help`` stays fast.
+Light on purpose (no torch), so a recipe's ``--help`` stays fast. Settings that change how other
+libraries print are made here for the recipe's own process only; importing :mod:`glad_rl` changes none.
 """
 
 from __future__ import annotations
@@ -9,7 +10,7 @@ import argparse
 import sys
 from typing import NoReturn
 
-__all__ = ["OneLineErrorParser", "fail", "parse_bool", "plural"]
+__all__ = ["OneLineErrorParser", "fail", "parse_bool", "plural", "quiet_warp"]
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
@@ -41,3 +42,10 @@ def plural(count: int, noun: str) -> str:
     """``"1 iteration"``, ``"5 iterations"``."""
     return f"{count} {noun}{'' if count == 1 else 's'}"
 
+
+def quiet_warp() -> None:
+    """Hide warp's start-up banner and its line per loaded kernel module (about 50 a run); warnings stay."""
+    import warp
+
+    warp.config.quiet = True
+    warp.config.log_level = warp.LOG_WARNING

@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from glad_rl.cli import quiet_warp
 from glad_rl.eval.courses import COURSE_VX, COURSES, EvalConfig, default_time_limit, evaluate
 from glad_rl.eval.policy import load_eval_policies
 from glad_rl.eval.tables import write_tables
@@ -71,6 +72,8 @@ def training_budget(path: str) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
+    if args.backend == "warp":
+        quiet_warp()
     cfg = EvalConfig(courses=args.courses, seeds=tuple(range(args.seed_base, args.seed_base + args.seeds)),
                      time_limit_s=args.time_limit, hole_fraction=args.holes,
                      attention_metrics=not args.no_attention)

@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from glad_rl.cli import quiet_warp
 from glad_rl.eval.plots import collect_panels, plot_attention
 from glad_rl.eval.recorder import AttentionProbe
 
@@ -74,6 +75,8 @@ def load_module(args):
 
 def main(argv=None) -> str:
     args = parse_args(argv)
+    if args.backend == "warp":
+        quiet_warp()
     module, probe, label = load_module(args)
     from glad_rl.envs import make_env
     from glad_rl.envs.terrain.generators import STAGE_TYPES

@@ -29,7 +29,7 @@ import signal
 import sys
 from pathlib import Path
 
-from glad_rl.cli import OneLineErrorParser, fail, parse_bool, plural
+from glad_rl.cli import OneLineErrorParser, fail, parse_bool, plural, quiet_warp
 from glad_rl.collectors import COLLECTORS
 from glad_rl.training.config import (
     BACKEND_NAMES,
@@ -258,6 +258,8 @@ def main(argv: list[str] | None = None) -> str:
         check_config(cfg)
     except ValueError as err:
         fail(PROG, str(err))
+    if cfg.backend == "warp":
+        quiet_warp()
     from glad_rl.training import Distributed, build_trainer, init_distributed
 
     dist = init_distributed(cfg.device) if args.distributed else Distributed()

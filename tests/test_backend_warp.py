@@ -19,6 +19,9 @@ disk after), so one model and one backend pair is shared by the whole module.
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import torch
@@ -248,6 +251,22 @@ def test_both_backends_implement_the_protocol_and_close_for_good(plane_model):
         warp.step(ctrl)
     with pytest.raises(RuntimeError, match="closed"):
         warp.set_state(torch.ones(1, dtype=torch.bool), warp.qpos, warp.qvel)
+
+
+@pytest.mark.parametrize("quiet", [False, True])
+def test_quiet_warp_hides_the_module_load_lines(quiet):
+    """What the recipes call for warp runs: warp prints a line per kernel module it loads (~50 a run)."""
+    code = ("import torch\nfrom glad_rl.cli import quiet_warp\n"
+            f"{'quiet_warp()' if quiet else ''}\n"
+            "from glad_rl.envs.backends.mjwarp import MujocoWarpBackend\n"
+            "from glad_rl.envs.robots.g1 import STAND_QPOS, build_model\n"
+            "b = MujocoWarpBackend(build_model(None), 1, 1, device='cpu')\n"
+            "b.step(torch.tensor(STAND_QPOS[7:])[None])\nprint('stepped')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    text = out.stdout + out.stderr
+    loads = [line for line in text.splitlines() if line.startswith("Module ")]
+    assert "stepped" in text
+    assert (loads == [] and "initialized" not in text) if quiet else len(loads) > 10, text[-2000:]
 
 
 def test_overflow_is_reported(plane_model):

@@ -56,6 +56,7 @@ def test_example_script_runs_end_to_end():
     out = subprocess.run([sys.executable, str(SCRIPT), "--iterations", "2"], check=True, timeout=300,
                          capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"}).stdout
     lines = [line for line in out.splitlines() if line.startswith("iteration=")]
+    assert lines == out.splitlines() and "\x1b[" not in out  # nothing else, no raw colour codes
     assert [re.search(r"iteration=(\d+)", line).group(1) for line in lines] == ["0", "1"]
     for name in ("loss_objective", "loss_critic", "reward_per_step", "eval_reward_per_step"):
         value = float(re.search(rf"{name}=(\S+)", lines[-1]).group(1))
