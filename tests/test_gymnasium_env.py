@@ -103,6 +103,25 @@ def test_reset_options_and_bad_input():
         gymnasium.make(ENV_ID, terrain="flat", frameskip=2)
 
 
+def test_step_after_the_episode_ended_warns_until_reset():
+    env = gymnasium.make(ENV_ID, terrain="flat", episode_length_s=0.04)  # truncated after 2 steps
+    action = np.zeros(29, np.float32)
+
+    def reset_warnings(steps):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            flags = [env.step(action)[3] for _ in range(steps)]
+        return flags, [str(w.message) for w in caught if "call reset()" in str(w.message)]
+
+    env.reset(seed=0)
+    assert reset_warnings(2) == ([False, True], [])
+    flags, said = reset_warnings(1)
+    assert len(said) == 1 and "terminated or truncated" in said[0]
+    env.reset()
+    assert reset_warnings(1)[1] == []
+    env.close()
+
+
 def test_torchrl_gymenv_round_trip_matches_native_specs():
     env = GymEnv(ENV_ID, terrain="flat")
     native = make_env(num_envs=1, terrain="flat")

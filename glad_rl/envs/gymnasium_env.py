@@ -139,7 +139,8 @@ class G1TerrainGymEnv(gymnasium.Env):
     ``options={"terrain_level": l}`` picks the curriculum level to spawn on (default: keep the level).
     ``step(action (29,))`` -> ``(obs, reward, terminated, truncated, info)`` from the native
     ``terminated`` / ``truncated`` flags (fall or leaving the terrain / the 20 s time limit); call
-    ``reset()`` after either.
+    ``reset()`` after either. A step after either without a reset warns, as gymnasium's own envs do
+    (what follows is undefined: the fallen robot simply goes on).
     """
 
     metadata = {"render_modes": []}
@@ -153,6 +154,7 @@ class G1TerrainGymEnv(gymnasium.Env):
         self.action_space = action_space(env)
         self._obs_keys = _obs_keys(env)
         self._info_skip = {*self._obs_keys, *_FLAGS, "reward", "action"}
+        self._episode_over = False
 
     def _observation(self, td: TensorDictBase) -> dict[str, np.ndarray]:
         return {k: _numpy(td.get(k)[0]) for k in self._obs_keys}
@@ -162,14 +164,19 @@ class G1TerrainGymEnv(gymnasium.Env):
         if seed is not None:
             self.env.set_seed(seed)
         td = self.env.reset(_reset_input(self.env, options, None))
+        self._episode_over = False
         return self._observation(td), _info(td, self._info_skip, None)
 
     def step(self, action):
+        if self._episode_over:
+            gymnasium.logger.warn("step() called after the episode returned terminated or truncated = True; "
+                                  "call reset() first: any further step is undefined behaviour")
         td = TensorDict({"action": _action(self.env, action, self.action_space.shape)}, batch_size=[1],
                         device=self.env.device)
         nxt = self.env.step(td).get("next")
         reward = float(nxt.get("reward").item())
         terminated, truncated = bool(nxt.get("terminated").item()), bool(nxt.get("truncated").item())
+        self._episode_over = terminated or truncated
         return self._observation(nxt), reward, terminated, truncated, _info(nxt, self._info_skip, None)
 
     def close(self) -> None:
