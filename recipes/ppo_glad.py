@@ -181,8 +181,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
                 setattr(cfg, k, given[k])
         done = int(state["iteration"])
         if cfg.iterations <= done:
-            told = f"--iterations {cfg.iterations}" if "iterations" in given else \
-                f"its --iterations {cfg.iterations}"
+            told = f"{'' if 'iterations' in given else 'its '}--iterations {cfg.iterations}"
             raise ValueError(f"--resume {args.resume} is at iteration {done}, so {told} leaves nothing to "
                              f"train; pass --iterations N with N > {done}")
         cfg.resume, cfg.init_from = args.resume, None

@@ -174,6 +174,13 @@ def test_recipe_help_is_fast_and_shows_every_default(load_script):
     assert "--adaptive-lr BOOL adapt the learning rate" in text and "(default true)" in text
 
 
+def test_counts_read_right():
+    from glad_rl.cli import plural
+
+    assert (plural(1, "iteration"), plural(0, "env"), plural(5, "iteration")) == (
+        "1 iteration", "0 envs", "5 iterations")
+
+
 def test_demo_time_is_stated_once_the_same_way(load_script):
     doc = " ".join(load_script("recipes/ppo_glad.py").__doc__.split())
     readme = " ".join((ROOT / "README.md").read_text().split())
