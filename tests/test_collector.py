@@ -65,3 +65,50 @@ def test_bad_arguments():
     env, actor = make()
     with pytest.raises(ValueError, match="steps_per_env"):
         RolloutCollector(env, actor, 0)
+
+
+@pytest.fixture
+def host_reads(monkeypatch):
+    """Counts the tensor -> Python reads (``bool``, ``item``, ``tolist``, ``int``, ``float``, ``nonzero``)
+    made while ``host_reads.on`` is set: each one is a host sync on a GPU. (The CPU backend's own numpy
+    hand-off is the physics' transfer, not a read of a device value, and is not counted.)"""
+    class Reads(list):
+        on = False
+
+    reads = Reads()
+    for name in ("__bool__", "item", "tolist", "__int__", "__float__", "nonzero"):
+        orig = getattr(torch.Tensor, name)
+
+        def patched(self, *args, _orig=orig, _name=name, **kwargs):
+            if reads.on:
+                reads.append(_name)
+            return _orig(self, *args, **kwargs)
+
+        monkeypatch.setattr(torch.Tensor, name, patched)
+    return reads
+
+
+def test_branch_free_rollout_reads_nothing_back_to_the_host(host_reads):
+    """The GPU hot path (branch-free resets, no action check, lean collector) has no host sync per step,
+    resets and diverged worlds included; torchrl's generic step_and_maybe_reset reads done flags back."""
+    from torchrl.envs import EnvBase
+
+    env = make_env(num_envs=3, terrain="flat", stage=2, seed=0, episode_length_s=0.2, check_action=False)
+    env.branch_free_reset = True
+    actor, _ = make_actor_critic("glad")
+    collector = RolloutCollector(env, actor, 24)
+    collector.rollout()
+    qvel = env.backend.qvel.clone()
+    qvel[1, 0] = float("nan")
+    env.backend.set_state(torch.tensor([False, True, False]), env.backend.qpos, qvel)
+    host_reads.on = True
+    batch = collector.rollout()
+    host_reads.on = False
+    assert batch["next", "done"].any() and batch["next", "nan_reset"].any()
+    assert host_reads == []
+    td = collector.root
+    td["action"] = torch.zeros(3, 29)
+    host_reads.on = True
+    EnvBase.step_and_maybe_reset(env, td)
+    host_reads.on = False
+    assert len(host_reads) >= 2

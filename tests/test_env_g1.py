@@ -200,21 +200,21 @@ def test_nan_state_resets_that_env_only():
 def test_step_and_maybe_reset_runs_torch_on_one_thread_and_restores_the_count():
     env = make_env(num_envs=2, terrain="flat", seed=0)
     seen = []
-    physics_step, reset_proc = env.backend.step, env._reset_proc_data
+    physics_step, reset_masked = env.backend.step, env._reset_masked
 
     def backend_step(ctrl):
         seen.append(("physics", torch.get_num_threads()))
         physics_step(ctrl)
 
-    def reset_proc_data(*args):  # torchrl's merge of the partial reset, outside the env's _reset
-        seen.append(("reset merge", torch.get_num_threads()))
-        return reset_proc(*args)
+    def reset_proc_data(*args):  # the partial reset of the done env and its merge
+        seen.append(("reset", torch.get_num_threads()))
+        return reset_masked(*args)
 
     td = env.reset()
     qvel = env.backend.qvel.clone()
     qvel[0, 0] = float("nan")  # env 0 diverges in the step, so the step ends with a partial reset
     env.backend.set_state(torch.tensor([True, False]), env.backend.qpos, qvel)
-    env.backend.step, env._reset_proc_data = backend_step, reset_proc_data
+    env.backend.step, env._reset_masked = backend_step, reset_proc_data
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
@@ -223,7 +223,39 @@ def test_step_and_maybe_reset_runs_torch_on_one_thread_and_restores_the_count():
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(before)
-    assert seen == [("physics", 1), ("reset merge", 1)]
+    assert seen == [("physics", 1), ("reset", 1)]
+    assert not td["done"].any() and torch.isfinite(td["proprio"]).all()
+
+
+@pytest.mark.parametrize("stage,branch_free", [(1, False), (2, False), (2, True)])
+def test_fused_step_and_maybe_reset_equals_torchrls(stage, branch_free):
+    """The env's fused step_and_maybe_reset gives torchrl's generic one's outputs bit for bit (CPU),
+    over short episodes so that envs reset, partially, many times; stage 2 adds pushes and noise.
+    ``branch_free`` (the GPU mode: a masked reset every step) draws reset randomness every step, so the
+    generic env is handed the fused env's generator state after each step; the outputs must still agree."""
+    from torchrl.envs import EnvBase
+
+    envs = [make_env(num_envs=3, terrain="flat", stage=stage, seed=4, episode_length_s=0.3,
+                     push_interval_s=0.1) for _ in range(2)]
+    envs[0].branch_free_reset = branch_free
+    roots = [env.reset() for env in envs]
+    gen = torch.Generator().manual_seed(0)
+    resets = 0
+    for _ in range(40):
+        action = torch.randn(3, 29, generator=gen) * 0.5
+        steps = []
+        for i, env in enumerate(envs):
+            roots[i]["action"] = action.clone()
+            fused = i == 0
+            out, roots[i] = (env.step_and_maybe_reset(roots[i]) if fused
+                             else EnvBase.step_and_maybe_reset(env, roots[i]))
+            steps.append(out)
+        resets += int(steps[0]["next", "done"].sum())
+        envs[1]._gen.set_state(envs[0]._gen.get_state())
+        assert (steps[0] == steps[1]).all(), "step outputs differ"
+        assert set(roots[0].keys(True, True)) == set(roots[1].keys(True, True))
+        assert (roots[0] == roots[1]).all(), "reset roots differ"
+    assert resets >= 6
 
 
 def test_reward_terms_sum_to_reward():

@@ -58,7 +58,7 @@ def test_platform_flat_and_reproducible(name):
         assert np.ptp(h[np.ix_(on, on)]) == 0.0, f"{name} platform not flat at difficulty {d}"
         np.testing.assert_array_equal(h, tile(name, d))
     assert not np.array_equal(tile(name, 1.0, seed=0), tile(name, 1.0, seed=1)) or name.startswith(
-        ("stairs", "gaps")), f"{name} ignores its rng"
+        ("stairs", "gaps", "flat")), f"{name} ignores its rng"
 
 
 def is_increasing(values) -> bool:

@@ -13,7 +13,8 @@ import dataclasses
 from dataclasses import dataclass, field
 
 __all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
-           "RandomizationConfig", "EnvConfig", "make_config"]
+           "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "REWARD_PARAMS", "POSTURE_STD_WALKING",
+           "make_config"]
 
 
 @dataclass
@@ -61,35 +62,64 @@ class CommandConfig:
     heading_stiffness: float = 0.5  # yaw rate = stiffness * heading error (legged_gym)
     yaw_rate_limit: float = 1.0
     fixed_command: tuple[float, float, float] | None = None  # eval mode: (vx, vy, yaw rate), no heading ctrl
+    standing_fraction: float = 0.0  # share of resamples that command (0, 0, 0) (mjlab: 0.1)
+
+
+#: Per-joint posture std (rad) while walking, matched by substring of the joint name (first match wins):
+#: mjlab's G1 ``std_walking`` (``mjlab/tasks/velocity/config/g1/env_cfgs.py``): loose knees / hip pitch
+#: for the stride, tight hip roll / yaw, ankle roll and waist for balance, moderate arms.
+POSTURE_STD_WALKING: tuple[tuple[str, float], ...] = (
+    ("hip_pitch", 0.3), ("hip_roll", 0.15), ("hip_yaw", 0.15), ("knee", 0.35), ("ankle_pitch", 0.25),
+    ("ankle_roll", 0.1), ("waist_yaw", 0.2), ("waist_roll", 0.08), ("waist_pitch", 0.1),
+    ("shoulder_pitch", 0.15), ("shoulder_roll", 0.15), ("shoulder_yaw", 0.1), ("elbow", 0.15),
+    ("wrist", 0.3))
 
 
 @dataclass
 class RewardConfig:
     """Weights of the standard locomotion terms; total reward = sum(weight * term) * policy_dt.
 
-    Weights follow legged_gym / unitree_rl_gym's G1 defaults where they exist (our choice otherwise).
+    The defaults (preset ``"paper"``) follow legged_gym / unitree_rl_gym's G1 where they exist (our choice
+    otherwise). Preset ``"walk"`` (:data:`REWARD_PRESETS`) is mjlab's G1 velocity task. Terms with weight 0
+    are not computed or reported. Fields in :data:`REWARD_PARAMS` are parameters of the terms, not weights.
     """
 
     track_lin_vel_xy: float = 1.0
     track_ang_vel_z: float = 0.5
     tracking_sigma: float = 0.25  # (m/s)^2, exp(-err^2 / sigma)
+    tracking_sigma_yaw: float = 0.25  # (rad/s)^2, the yaw-rate kernel's (mjlab: 0.5)
     lin_vel_z: float = -2.0
     ang_vel_xy: float = -0.05
     orientation: float = -1.0
+    upright: float = 0.0  # exp(-|gravity_xy|^2 / upright_sigma) (mjlab: 1.0)
+    upright_sigma: float = 0.2
+    posture: float = 0.0  # exp(-mean_j ((q_j - q_stand_j) / std_j)^2) (mjlab "variable_posture": 1.0)
+    posture_std_standing: float = 0.05  # rad, every joint, while the command is below posture_walk_threshold
+    posture_std_walking: tuple[tuple[str, float], ...] = POSTURE_STD_WALKING
+    posture_walk_threshold: float = 0.05  # m/s of |command xy| and rad/s of |yaw rate|
     joint_limits: float = -5.0
     torques: float = -1e-5
     action_rate: float = -0.01
     feet_air_time: float = 1.0
     air_time_target_s: float = 0.4
     feet_slip: float = -0.2
+    foot_clearance: float = 0.0  # sum_feet (h - target)^2 * |v_xy| while commanded to move (mjlab: -2.0)
+    foot_swing_height: float = 0.0  # sum_feet at touchdown (peak h - target)^2, moving (mjlab: -0.25)
+    foot_height_target: float = 0.1  # m of sole-site height above the terrain under it (mjlab: 0.1)
     undesired_contacts: float = -1.0
     termination: float = -200.0
     alive: float = 0.15  # unitree_rl_gym G1: a per-step bonus so surviving beats the per-step penalties
 
     def weights(self) -> dict[str, float]:
-        """Term name -> weight (the parameters that are not term weights are left out)."""
-        skip = {"tracking_sigma", "air_time_target_s"}
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name not in skip}
+        """Term name -> weight of every term with a nonzero weight (the parameters are left out)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if f.name not in REWARD_PARAMS and getattr(self, f.name) != 0.0}
+
+
+#: RewardConfig fields that parameterise terms rather than weigh them.
+REWARD_PARAMS = frozenset({"tracking_sigma", "tracking_sigma_yaw", "upright_sigma", "posture_std_standing",
+                           "posture_std_walking", "posture_walk_threshold", "air_time_target_s",
+                           "foot_height_target"})
 
 
 @dataclass
@@ -136,6 +166,7 @@ class EnvConfig:
     """Everything :class:`~glad_rl.envs.locomotion.G1LocomotionEnv` needs besides backend and terrain."""
 
     stage: int = 1
+    preset: str = "paper"  # the named set of reward / command / layout choices applied (ENV_PRESETS)
     sim: SimConfig = field(default_factory=SimConfig)
     map: MapConfig = field(default_factory=MapConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)
@@ -162,21 +193,46 @@ class EnvConfig:
     critic_height_map_key: str = "critic_height_map"
 
 
-def make_config(stage: int = 1, **overrides) -> EnvConfig:
-    """Stage defaults plus overrides by field name, searched in EnvConfig and then in its sections.
+#: Named complete sets of reward, command and layout choices (overrides by field name, as
+#: :func:`make_config` takes them). ``"paper"``: the defaults above (legged_gym / unitree_rl_gym terms with a
+#: termination penalty and an alive bonus). ``"walk"``: mjlab's G1 velocity task
+#: (``mjlab/tasks/velocity/velocity_env_cfg.py``, ``config/g1/env_cfgs.py``): exp-kernel tracking 2.0 / 2.0
+#: (sigma^2 0.25 / 0.5), upright and a per-joint posture prior, foot clearance and swing height, slip,
+#: action rate -0.1, no termination penalty or alive bonus, no air-time term, 10 % standing commands and
+#: flat tiles in the curriculum layout (2 of 9 terrain columns). Both stay inside the paper's "standard
+#: locomotion rewards without handcrafted foothold rewards or terrain-specific shaping"; the actor's
+#: observations are the paper's in both (no base linear velocity).
+ENV_PRESETS: dict[str, dict] = {
+    "paper": {},
+    "walk": {
+        "track_lin_vel_xy": 2.0, "track_ang_vel_z": 2.0, "tracking_sigma": 0.25, "tracking_sigma_yaw": 0.5,
+        "orientation": 0.0, "upright": 1.0, "posture": 1.0, "joint_limits": -1.0, "torques": 0.0,
+        "action_rate": -0.1, "feet_air_time": 0.0, "feet_slip": -0.1, "foot_clearance": -2.0,
+        "foot_swing_height": -0.25, "termination": 0.0, "alive": 0.0, "standing_fraction": 0.1,
+        "layout_types": ("flat", "flat", "stairs_up", "stairs_down", "random_grid", "random_rough", "slopes",
+                         "stepping_stones", "gaps"),
+    },
+}
+
+
+def make_config(stage: int = 1, preset: str = "paper", **overrides) -> EnvConfig:
+    """Stage defaults, then the ``preset`` (:data:`ENV_PRESETS`), then overrides by field name, searched in
+    EnvConfig and then in its sections.
 
     ``make_config(2, pushes=False, episode_length_s=10.0, fixed_command=(1.0, 0.0, 0.0))``.
-    Raises ValueError on an unknown stage or an unknown field name.
+    Raises ValueError on an unknown stage, preset or field name.
     """
     if stage not in (1, 2):
         raise ValueError(f"unknown stage {stage!r}; choose 1 or 2")
-    cfg = EnvConfig(stage=stage)
+    if preset not in ENV_PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(ENV_PRESETS)}")
+    cfg = EnvConfig(stage=stage, preset=preset)
     if stage == 2:
         r = cfg.randomization
         r.obs_noise = r.map_drift = r.pushes = r.friction = r.torso_mass = True
     sections = [getattr(cfg, f.name) for f in dataclasses.fields(cfg)
                 if dataclasses.is_dataclass(getattr(cfg, f.name))]
-    for name, value in overrides.items():
+    for name, value in {**ENV_PRESETS[preset], **overrides}.items():
         for target in (cfg, *sections):
             fields = {f.name for f in dataclasses.fields(target)}
             if name in fields and not dataclasses.is_dataclass(getattr(target, name)):

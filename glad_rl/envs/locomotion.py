@@ -21,7 +21,7 @@ from glad_rl.envs.config import EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
 from glad_rl.envs.observations import PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
-from glad_rl.envs.rewards import RewardInputs, compute_reward_terms
+from glad_rl.envs.rewards import RewardInputs, compute_reward_terms, posture_std_walking
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
 from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
@@ -74,6 +74,8 @@ class G1LocomotionEnv(EnvBase):
         self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
         self._nv = model.nv
         self._qpos0 = torch.as_tensor(model.qpos0, **f32)
+        self._posture_std = torch.as_tensor(
+            posture_std_walking(g1.JOINT_NAMES, cfg.rewards.posture_std_walking), **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
         # The tensor math of a step, a reset and a respawn (everything between the random draws and the
@@ -96,10 +98,14 @@ class G1LocomotionEnv(EnvBase):
         self.prev_action = torch.zeros(n, nj, **f32)
         self.feet_contact = torch.zeros(n, 2, dtype=torch.bool, device=dev)
         self.air_time = torch.zeros(n, 2, **f32)
+        self.swing_peak = torch.zeros(n, 2, **f32)  # highest foot height (m) of the current swing
         self.episode_step = torch.zeros(n, dtype=torch.long, device=dev)
         self.spawn_xy = torch.zeros(n, 2, **f32)
         self.commanded_distance = torch.zeros(n, **f32)
         self.nan_reset_count = torch.zeros((), dtype=torch.long, device=dev)
+        # step_and_maybe_reset resets (the done envs) every step without reading the done flags: on a GPU,
+        # where that read is a host sync; on a CPU only when some env is done (torchrl's stream of draws).
+        self.branch_free_reset = dev.type != "cpu"
         self._gen = torch.Generator(device=dev)
         self._set_seed(seed)
         hi = min(cfg.init_level_max, scene.num_levels - 1)
@@ -215,16 +221,35 @@ class G1LocomotionEnv(EnvBase):
         return qpos, qvel
 
     def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
-        """torchrl's ``step_and_maybe_reset`` with its bookkeeping, not only ``_step``/``_reset``, on one
-        CPU thread (:func:`~glad_rl.envs.threads.single_threaded_torch`)."""
+        """torchrl's ``step_and_maybe_reset`` (step, ``step_mdp``, reset of the done envs), fused and free of
+        host syncs on the GPU.
+
+        torchrl's generic version reads several done flags back to the host every step (``any_done``, the
+        reset checks), which at 4096 GPU envs drained the launch queue ~10 times a step (a profile:
+        ``cudaStreamSynchronize`` 234 of 334 ms; docs/BENCHMARKS.md). Here the done envs are reset with a
+        masked, branch-free reset that runs every step on a GPU (the physics' reset ``forward`` runs anyway
+        when any of thousands of envs is done); on a CPU, where a host read is free, only when an env is
+        done, which makes it equal to torchrl's version bit for bit (tested). Diverged worlds are done, so
+        the reset also respawns them. The whole call runs on one CPU thread
+        (:func:`~glad_rl.envs.threads.single_threaded_torch`).
+        """
         with single_threaded_torch(self.device):
-            return super().step_and_maybe_reset(tensordict)
+            if tensordict.device != self.device:
+                tensordict = tensordict.to(self.device)
+            tensordict.set("next", self._step_proc_data(self._step_envs(tensordict, respawn_diverged=False)))
+            root = self._step_mdp(tensordict)
+            done = tensordict.get(("next", "done")).reshape(self.num_envs)
+            if self.branch_free_reset or bool(done.any()):
+                fresh = self._reset_masked(done)
+                root.update(torch.where(done, fresh, root.select(*fresh.keys(True, True))))
+            return tensordict, root
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         with single_threaded_torch(self.device):
             return self._reset_envs(tensordict)
 
     def _reset_envs(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        """A (partial) reset from torchrl's input: its ``"_reset"`` mask and optional ``terrain_level``."""
         n, dev = self.num_envs, self.device
         mask = torch.ones(n, dtype=torch.bool, device=dev)
         if tensordict is not None and "_reset" in tensordict.keys():
@@ -234,6 +259,10 @@ class G1LocomotionEnv(EnvBase):
             if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
                 raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got {new.tolist()}")
             self.levels = torch.where(mask, new, self.levels)
+        return self._reset_masked(mask)
+
+    def _reset_masked(self, mask: torch.Tensor) -> TensorDict:
+        """Reset the ``mask`` (N,) envs (randomisation, respawn, episode state); outputs of every env."""
         self.randomizer.reset(mask, self._gen)
         self._respawn(mask)
         draws = {"resample": self.commands.draw(self._gen), **self._draws(push=False)}
@@ -248,6 +277,7 @@ class G1LocomotionEnv(EnvBase):
         m2 = mask[:, None]
         self.prev_action = torch.where(m2, 0.0, self.prev_action)
         self.air_time = torch.where(m2, 0.0, self.air_time)
+        self.swing_peak = torch.where(m2, 0.0, self.swing_peak)
         self.episode_step = torch.where(mask, 0, self.episode_step)
         self.commanded_distance = torch.where(mask, 0.0, self.commanded_distance)
         self.commands.resample(mask, draws["resample"])
@@ -264,9 +294,11 @@ class G1LocomotionEnv(EnvBase):
     # -- step --------------------------------------------------------------------------------------------
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         with single_threaded_torch(self.device):
-            return self._step_envs(tensordict)
+            return self._step_envs(tensordict, respawn_diverged=True)
 
-    def _step_envs(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _step_envs(self, tensordict: TensorDictBase, respawn_diverged: bool) -> TensorDictBase:
+        """One policy step. ``respawn_diverged``: restart diverged worlds at once (a host read on the GPU);
+        False when a reset of the done envs follows anyway (:meth:`step_and_maybe_reset`)."""
         n, cfg = self.num_envs, self.cfg
         action = tensordict.get("action")
         if tuple(action.shape) != (n, g1.NUM_JOINTS):
@@ -283,9 +315,10 @@ class G1LocomotionEnv(EnvBase):
         out = self._step_fn(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
         # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
         # follows. A host sync on GPU, but only once the step's math has been launched.
-        bad = out["nan_reset"][:, 0]
-        if bool(bad.any()):
-            self._respawn(bad)
+        if respawn_diverged:
+            bad = out["nan_reset"][:, 0]
+            if bool(bad.any()):
+                self._respawn(bad)
         self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
         return self._as_tensordict(out)
 
@@ -317,6 +350,11 @@ class G1LocomotionEnv(EnvBase):
         air_at_touchdown = self.air_time * touchdown
         self.air_time = torch.where(contact, 0.0, self.air_time)
         self.feet_contact = contact
+        foot = s["foot_pos_w"]
+        foot_height = foot[..., 2] - self.scene.sampler.sample(foot[..., :2])
+        peak = torch.maximum(self.swing_peak, foot_height)
+        swing_peak = torch.where(touchdown, peak, 0.0)
+        self.swing_peak = torch.where(contact, 0.0, peak)
 
         base = s["base_pos_w"]
         height = base[:, 2] - self.scene.sampler.sample(base[:, :2])
@@ -338,10 +376,11 @@ class G1LocomotionEnv(EnvBase):
         torques = (self._kp * q_err - self._kd * s["qd"]).clamp(-self._torque_limit, self._torque_limit)
         terms = compute_reward_terms(RewardInputs(
             lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"], command=cmd,
-            joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high, torques=torques,
+            joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high,
+            joint_pos_stand=self._stand_q, posture_std_walking=self._posture_std, torques=torques,
             action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
-            air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], undesired_count=s["undesired_count"],
-            terminated=terminated), cfg.rewards)
+            air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], foot_height=foot_height,
+            swing_peak=swing_peak, undesired_count=s["undesired_count"], terminated=terminated), cfg.rewards)
         # (T, N) weighted terms, zero for envs that were respawned after diverging.
         stacked = torch.stack([terms[k] for k in self.reward_weights]) * self._term_scale[:, None] * ~bad
         weighted = dict(zip(self.reward_weights, stacked.unbind(0), strict=True))

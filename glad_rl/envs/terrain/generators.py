@@ -61,6 +61,12 @@ def _flatten_platform(canvas: Canvas, platform: float, z: float = 0.0) -> np.nda
     return canvas.heights
 
 
+def flat(difficulty: float, rng: np.random.Generator, size: float = 8.0, resolution: float = 0.025,
+         platform: float = 2.0) -> np.ndarray:
+    """Flat ground at 0 m at every difficulty (mjlab's and legged_gym's flat share of the curriculum)."""
+    return _tile(difficulty, size, resolution, platform, MAX_RESOLUTION_COARSE).heights
+
+
 def _pyramid_stairs(difficulty, size, resolution, platform, sign: float) -> np.ndarray:
     canvas = _tile(difficulty, size, resolution, platform, MAX_RESOLUTION_COARSE)
     step_height, tread = _lerp(0.05, 0.20, difficulty), 0.30
@@ -255,6 +261,7 @@ class TerrainType:
 
 
 TERRAIN_TYPES: dict[str, TerrainType] = {t.name: t for t in [
+    TerrainType("flat", flat, MAX_RESOLUTION_COARSE),
     TerrainType("stairs_up", stairs_up, MAX_RESOLUTION_COARSE),
     TerrainType("stairs_down", stairs_down, MAX_RESOLUTION_COARSE),
     TerrainType("random_grid", random_grid, MAX_RESOLUTION_COARSE),
