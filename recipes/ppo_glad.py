@@ -26,6 +26,7 @@ import signal
 import sys
 
 from glad_rl.collectors import COLLECTORS
+from glad_rl.envs.config import ENV_PRESETS
 from glad_rl.modules import ENCODERS
 from glad_rl.training import (
     BACKEND_NAMES,
@@ -55,6 +56,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--num-envs", type=int)
     p.add_argument("--stage", type=int, choices=(1, 2))
     p.add_argument("--terrain", type=str, help="curriculum (the stage's layout), flat, or a..d (test course)")
+    p.add_argument("--preset", choices=sorted(ENV_PRESETS),
+                   help="named set of reward / command / layout choices (glad_rl.envs.config.ENV_PRESETS; "
+                        "default paper: legged_gym terms; walk: mjlab's G1 velocity task)")
     p.add_argument("--iterations", type=int, help="total PPO iterations of the run")
     p.add_argument("--seed", type=int)
     p.add_argument("--out", type=str, help="run directory (logs, checkpoints)")
@@ -90,10 +94,14 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     given = {k: v for k, v in vars(args).items() if v is not None and k not in launch_flags}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
     env_given = {"compile_math": True} if given.pop("compile_math", None) else {}  # a speed knob, resumable
+    preset = given.pop("preset", None)
     if given.get("terrain") == "curriculum":
         given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
     if args.resume is not None:
         cfg = TrainConfig.from_dict(load_checkpoint(args.resume, encoder=args.encoder)["config"])
+        saved_preset = cfg.env_overrides.get("preset", "paper")
+        if preset is not None and preset != saved_preset:
+            raise ValueError(f"--preset {preset} conflicts with the resumed run's {saved_preset!r}")
         for k, v in {**given, **ppo_given}.items():
             current = getattr(cfg.ppo if k in PPO_FLAGS else cfg, k, None)
             if k not in (*RESUME_OVERRIDES, "resume", "init_from", "encoder") and v != current:
@@ -110,6 +118,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     for k, v in given.items():
         setattr(cfg, k, v)
     cfg.ppo = dataclasses.replace(cfg.ppo, **ppo_given)
+    if preset is not None:
+        env_given["preset"] = preset
     cfg.env_overrides = {**cfg.env_overrides, **env_given}
     return cfg, demo
 

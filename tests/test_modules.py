@@ -315,6 +315,24 @@ def test_bf16_autocast_runs_and_stays_close_to_fp32(name):
         out = enc(hmap, proprio)
         enc.train()
         enc(hmap, proprio).float().square().sum().backward()
-    assert out.dtype == torch.bfloat16 and out.shape == ref.shape
-    torch.testing.assert_close(out.float(), ref, atol=0.05, rtol=0.05)
+    assert out.dtype == torch.float32 and out.shape == ref.shape  # consumers get float32
+    torch.testing.assert_close(out, ref, atol=0.05, rtol=0.05)
+    assert not torch.equal(out, ref)  # it did compute in bf16
     assert all(p.grad is None or torch.isfinite(p.grad).all() for p in enc.parameters())
+
+
+@pytest.mark.parametrize("name", sorted(ENCODERS))
+def test_set_autocast_computes_the_encoder_in_bf16_and_returns_float32(name):
+    from glad_rl.modules import set_autocast
+
+    enc = _encoder(name).eval()
+    hmap, proprio = _inputs(batch=(8,))
+    ref = enc(hmap, proprio)
+    set_autocast(enc, torch.bfloat16)
+    out = enc(hmap, proprio)
+    assert out.dtype == torch.float32 and not torch.equal(out, ref)
+    torch.testing.assert_close(out, ref, atol=0.05, rtol=0.05)
+    set_autocast(enc, None)
+    assert torch.equal(enc(hmap, proprio), ref)
+    with pytest.raises(ValueError, match="autocast dtype"):
+        set_autocast(enc, torch.int8)

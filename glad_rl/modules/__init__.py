@@ -3,6 +3,7 @@
 from glad_rl.modules.actor_critic import (
     MLP_HIDDEN,
     CriticNet,
+    compile_networks,
     make_actor_critic,
     terrain_encoder_module,
     update_batchnorm_stats,
@@ -16,6 +17,7 @@ from glad_rl.modules.encoders import (
     TerrainEncoder,
     make_encoder,
     replay_gumbel_noise,
+    set_autocast,
 )
 from glad_rl.modules.feature_cnn import FeatureCNN
 from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
@@ -30,12 +32,14 @@ __all__ = [
     "MLP_HIDDEN",
     "OneQueryAttention",
     "TerrainEncoder",
+    "compile_networks",
     "fill_map_holes",
     "inject_map_holes",
     "make_actor_critic",
     "make_encoder",
     "replay_gumbel_noise",
     "sample_gumbel",
+    "set_autocast",
     "straight_through_topk",
     "terrain_encoder_module",
     "update_batchnorm_stats",

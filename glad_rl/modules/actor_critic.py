@@ -30,6 +30,7 @@ from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, Tens
 from torch import nn
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOperator
 
+from glad_rl.modules.attention import OneQueryAttention
 from glad_rl.modules.encoders import ENCODERS, TerrainEncoder, make_encoder
 from glad_rl.modules.feature_cnn import FeatureCNN
 
@@ -174,3 +175,18 @@ def update_batchnorm_stats(
         flat = flat[:: flat.shape[0] // max_samples][:max_samples]
     for cnn in cnns.values():
         cnn.update_running_stats(flat)
+
+
+def compile_networks(*modules: nn.Module, **compile_kwargs) -> int:
+    """``torch.compile`` in place (``nn.Module.compile``) the tensor-heavy blocks inside ``modules``: every
+    :class:`FeatureCNN`, :class:`OneQueryAttention` and torchrl ``MLP``, each once (actor and critic share
+    theirs). The blocks are pure tensor code (no generators, no host reads), so each compiles whole; the
+    glue between them (top-K, gathers, the TensorDict plumbing) stays eager. Parameters and state-dict
+    keys do not change. ``compile_kwargs`` go to ``torch.compile`` (default ``dynamic=True``: rollout,
+    minibatch and critic-chunk batch sizes share one graph). Returns how many blocks were compiled."""
+    compile_kwargs = {"dynamic": True, **compile_kwargs}
+    blocks = {id(m): m for module in modules for m in module.modules()
+              if isinstance(m, FeatureCNN | OneQueryAttention | MLP)}
+    for block in blocks.values():
+        block.compile(**compile_kwargs)
+    return len(blocks)

@@ -32,6 +32,8 @@ class TerrainEncoder(nn.Module):
         output_dim: size of the terrain embedding.
         uses_gumbel: whether ``forward`` draws Gumbel noise in training mode.
         replay_noise: while True, :meth:`encode` re-uses the stored noise it is given (PPO update).
+        autocast_dtype: None (float32), or the dtype (``torch.bfloat16``) the encoder computes in under
+            ``torch.autocast``; its embedding is returned as float32 either way (:func:`set_autocast`).
     """
 
     uses_gumbel = False
@@ -47,6 +49,13 @@ class TerrainEncoder(nn.Module):
         self.seed = seed
         self._generators: dict[torch.device, torch.Generator] = {}
         self.replay_noise = False
+        self.autocast_dtype: torch.dtype | None = None
+
+    def _precision(self, device: torch.device):
+        """The context the encoder computes in: autocast to :attr:`autocast_dtype`, or nothing."""
+        if self.autocast_dtype is None:
+            return contextlib.nullcontext()
+        return torch.autocast(torch.device(device).type, dtype=self.autocast_dtype)
 
     @property
     def num_features(self) -> int:
@@ -187,8 +196,11 @@ class GLADEncoder(TerrainEncoder):
         (..., N) if the global branch exists; ``"local_indices"`` (..., K) int64 and ``"local_weights"``
         (..., K, MHA weights averaged over heads) if the local branch exists.
         """
-        out, attention, _ = self._run(height_map, proprio, gumbel_noise, return_attention)
-        return self._unflatten(height_map.shape[:-3], out, attention)
+        gumbel_noise = self._noise(height_map, gumbel_noise)
+        with self._precision(height_map.device):
+            out, attention = self._run(height_map, proprio, gumbel_noise, return_attention)
+        attention = None if attention is None else {k: _f32(v) for k, v in attention.items()}
+        return self._unflatten(height_map.shape[:-3], out.float(), attention)
 
     def encode(self, height_map, proprio, stored_noise=None):
         """TensorDict entry point: embedding and the Gumbel noise actually used ``(..., N)`` (zeros in eval
@@ -206,13 +218,30 @@ class GLADEncoder(TerrainEncoder):
                     "replay_gumbel_noise is active but the tensordict holds no stored Gumbel noise"
                 )
             gumbel_noise = stored_noise
-        out, _, noise = self._run(height_map, proprio, gumbel_noise, False)
+        noise = self._noise(height_map, gumbel_noise)
+        with self._precision(height_map.device):
+            out, _ = self._run(height_map, proprio, noise, False)
         if noise is None:
             noise = torch.zeros(*lead, self.num_features, device=height_map.device)
-        return out.reshape(*lead, self.output_dim), noise.reshape(*lead, self.num_features)
+        return out.float().reshape(*lead, self.output_dim), noise.reshape(*lead, self.num_features)
 
-    def _run(self, height_map, proprio, gumbel_noise, return_attention):
+    def _noise(self, height_map: torch.Tensor, gumbel_noise: torch.Tensor | None) -> torch.Tensor | None:
+        """The Gumbel perturbation of this call (..., N): None in eval mode or without a local branch,
+        else ``gumbel_noise`` (checked) or a fresh draw. Drawn here, outside :meth:`_run`, so that the
+        tensor math stays free of generators (``torch.compile``)."""
+        if not (self.local_branch and self.training and self.uses_gumbel):
+            return None
         lead = height_map.shape[:-3]
+        if gumbel_noise is None:
+            return self.draw_gumbel(lead, height_map.device)
+        if tuple(gumbel_noise.shape) != (*lead, self.num_features):
+            raise ValueError(f"gumbel_noise must have shape {(*lead, self.num_features)}, "
+                             f"got {tuple(gumbel_noise.shape)}")
+        return gumbel_noise
+
+    def _run(self, height_map, proprio, noise, return_attention):
+        """Embedding (B, output_dim) [and attention dict] for the flattened batch; ``noise`` from
+        :meth:`_noise`."""
         feats, proprio = self._features(height_map, proprio)
         attention = {} if return_attention else None
         # Both linear scores (u_i global logit, s_i saliency) in one pass over the memory-bound features.
@@ -227,17 +256,9 @@ class GLADEncoder(TerrainEncoder):
             parts.append(context)
             if return_attention:
                 attention["global_weights"] = beta
-        noise = None
         if self.local_branch:
-            if self.training and self.uses_gumbel:
-                if gumbel_noise is None:
-                    gumbel_noise = self.draw_gumbel(lead, feats.device)
-                elif tuple(gumbel_noise.shape) != (*lead, self.num_features):
-                    raise ValueError(
-                        f"gumbel_noise must have shape {(*lead, self.num_features)}, "
-                        f"got {tuple(gumbel_noise.shape)}"
-                    )
-                noise = gumbel_noise.reshape(-1, self.num_features)
+            if noise is not None:
+                noise = noise.reshape(-1, self.num_features)
             scores = logits[..., -1]
             indices, st_weights = straight_through_topk(scores, self.k, noise, self.tau)
             kept = feats.gather(1, indices.unsqueeze(-1).expand(-1, -1, feats.shape[-1]))
@@ -252,7 +273,7 @@ class GLADEncoder(TerrainEncoder):
                 attention["local_indices"] = indices
                 attention["local_weights"] = weights
         out = parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-        return out, attention, noise
+        return out, attention
 
 
 class AMEEncoder(TerrainEncoder):
@@ -301,9 +322,11 @@ class AMEEncoder(TerrainEncoder):
     def forward(self, height_map: torch.Tensor, proprio: torch.Tensor, return_attention: bool = False):
         """``(..., L, W, 3)``, ``(..., P)`` -> ``f`` (..., D) [, {"local_indices" (..., N) = arange(N),
         "local_weights" (..., N)}]."""
-        feats, proprio = self._local_features(height_map, proprio)
-        out, weights = self.attention(self.query(self.proprio_proj(proprio)), feats)
-        return self._unflatten(height_map.shape[:-3], out, self._attention_dict(weights, return_attention))
+        with self._precision(height_map.device):
+            feats, proprio = self._local_features(height_map, proprio)
+            out, weights = self.attention(self.query(self.proprio_proj(proprio)), feats)
+        return self._unflatten(height_map.shape[:-3], out.float(),
+                               self._attention_dict(weights.float(), return_attention))
 
     def _attention_dict(self, weights, return_attention):
         if not return_attention:
@@ -336,12 +359,29 @@ class AMEGCEncoder(AMEEncoder):
 
     def forward(self, height_map: torch.Tensor, proprio: torch.Tensor, return_attention: bool = False):
         """``(..., L, W, 3)``, ``(..., P)`` -> ``concat(f, g)`` (..., D + 128) [, attention dict as AME]."""
-        feats, proprio = self._local_features(height_map, proprio)
-        glob = self.global_mlp(feats).amax(dim=1)
-        query = self.query(torch.cat([self.proprio_proj(proprio), glob], dim=-1))
-        out, weights = self.attention(query, feats)
-        out = torch.cat([out, glob.to(out.dtype)], dim=-1)
-        return self._unflatten(height_map.shape[:-3], out, self._attention_dict(weights, return_attention))
+        with self._precision(height_map.device):
+            feats, proprio = self._local_features(height_map, proprio)
+            glob = self.global_mlp(feats).amax(dim=1)
+            query = self.query(torch.cat([self.proprio_proj(proprio), glob], dim=-1))
+            out, weights = self.attention(query, feats)
+            out = torch.cat([out, glob.to(out.dtype)], dim=-1)
+        return self._unflatten(height_map.shape[:-3], out.float(),
+                               self._attention_dict(weights.float(), return_attention))
+
+
+def _f32(x: torch.Tensor) -> torch.Tensor:
+    return x.float() if x.is_floating_point() else x
+
+
+def set_autocast(module: nn.Module, dtype: torch.dtype | None) -> None:
+    """Make every :class:`TerrainEncoder` inside ``module`` compute under ``torch.autocast(dtype)``
+    (``torch.bfloat16``), or in float32 (None). Only the encoders: the MLPs, the action distribution and
+    the log-probabilities stay float32, and the embedding is handed to them as float32."""
+    if dtype not in (None, torch.bfloat16, torch.float16):
+        raise ValueError(f"autocast dtype must be None, torch.bfloat16 or torch.float16, got {dtype!r}")
+    for m in module.modules():
+        if isinstance(m, TerrainEncoder):
+            m.autocast_dtype = dtype
 
 
 @contextlib.contextmanager

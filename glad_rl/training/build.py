@@ -84,8 +84,11 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
 
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank
+    # No per-step action check (a host sync on the GPU): a non-finite action is in the rollout, whose
+    # check stops the run before the optimiser step (PPOTrainer.train_iteration).
+    overrides = {"check_action": False, **cfg.env_overrides}
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
-                   device=str(dist.device_for(cfg.device)), seed=seed, **cfg.env_overrides)
+                   device=str(dist.device_for(cfg.device)), seed=seed, **overrides)
     if cfg.terrain is None:
         env = TransformedEnv(env, TerrainCurriculum(seed=seed))
     return env

@@ -36,6 +36,11 @@ class PPOConfig:
     clip_value: bool = True  # legged_gym use_clipped_value_loss
     normalize_advantage: bool = True  # rsl_rl normalises advantages over the whole rollout
     collector: str = "torchrl"  # torchrl's Collector, or "lean" (glad_rl.collectors.RolloutCollector)
+    # Speed knobs (ours, not rsl_rl's): the terrain encoders compute in bf16 under autocast (MLPs, action
+    # distribution and log-probabilities stay float32), and torch.compile of the CNNs, attention blocks
+    # and MLPs (glad_rl.modules.compile_networks). Measured in docs/BENCHMARKS.md.
+    amp: bool = False
+    compile: bool = False
 
     def validate(self) -> None:
         for name in ("steps_per_env", "epochs", "minibatches"):

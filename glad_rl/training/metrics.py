@@ -20,6 +20,20 @@ class EpisodeTracker:
         self.length.zero_()
 
 
+def tracking_errors(nxt: TensorDictBase, critic_proprio_key: str = "critic_proprio",
+                    command_key: str = "command") -> dict[str, torch.Tensor]:
+    """Mean velocity-tracking errors of a rollout's next-step entries (any batch shape), or {} when the
+    keys are absent: ``lin_vel_error`` m/s from the critic proprio's base linear velocity (entries 0:3)
+    and ``yaw_rate_error`` rad/s from its noiseless base angular velocity (entries 3:6), against the
+    commands (vx, vy, yaw rate) of the same steps."""
+    proprio, command = nxt.get(critic_proprio_key, None), nxt.get(command_key, None)
+    if proprio is None or command is None:
+        return {}
+    lin = (proprio[..., 0:2] - command[..., 0:2]).norm(dim=-1).mean()
+    yaw = (proprio[..., 5] - command[..., 2]).abs().mean()
+    return {"lin_vel_error": lin, "yaw_rate_error": yaw}
+
+
 def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distributed | None = None,
                     counts: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
     """Statistics of one rollout ``batch`` (N, T); advances ``episodes`` across it.
@@ -28,7 +42,9 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
     finished in this rollout, NaN if none did), ``fall_rate`` (finished episodes that ended in
     a fall), ``reward_per_step``, ``reward_terms/<name>`` (mean per step), ``terrain_level``
     (mean), ``nan_resets`` (count), ``episodes_finished``, ``obs_abs_max`` (for the NaN guard; NaN
-    reads as inf) and each entry of ``counts`` (scalar tensors, summed).
+    reads as inf), each entry of ``counts`` (scalar tensors, summed) and, when the batch holds the
+    critic's base velocities and the commands, the tracking errors ``lin_vel_error`` (mean
+    ``|v_xy - cmd_xy|``, m/s, base frame) and ``yaw_rate_error`` (mean ``|w_z - cmd_yaw|``, rad/s).
 
     With ``dist`` (a data-parallel run, every rank with the same N and T) every statistic is over all
     ranks' envs: sums and counts are summed, per-step means averaged, ``obs_abs_max`` the maximum.
@@ -71,6 +87,7 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
                 sums[name] = value.float().sum()
     if "terrain_level" not in means:
         means["terrain_level"] = torch.zeros((), device=reward.device)
+    means.update(tracking_errors(nxt))
     obs = [v for k, v in batch.items(True, True) if v.is_floating_point() and k not in ("advantage",)]
     obs_abs_max = torch.stack([v.abs().max() for v in obs]).max().float().nan_to_num(nan=float("inf"))
     keys = [*sums, *means]

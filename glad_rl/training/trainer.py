@@ -22,7 +22,7 @@ from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
 from glad_rl.collectors import RolloutCollector, TorchRLRollouts
-from glad_rl.modules import replay_gumbel_noise, update_batchnorm_stats
+from glad_rl.modules import compile_networks, replay_gumbel_noise, set_autocast, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from glad_rl.training.config import TrainConfig
@@ -81,6 +81,11 @@ class PPOTrainer:
         self.actor_norm = RunningObsNorm([a_raw], [a_norm], [(a_dim,)]).to(self.device)
         self.critic_norm = RunningObsNorm([c_raw], [c_norm], [(c_dim,)]).to(self.device)
         self.actor, self.critic = actor.to(self.device), critic.to(self.device)
+        if p.amp:
+            set_autocast(self.actor, torch.bfloat16)
+            set_autocast(self.critic, torch.bfloat16)
+        if p.compile:
+            compile_networks(self.actor, self.critic)
         # The normaliser is the first module of the policy, so rollout and loss see the same inputs.
         self.policy = ProbabilisticTensorDictSequential(self.actor_norm, *actor.module,
                                                         return_composite=False)

@@ -1,0 +1,84 @@
+"""Locomotion-quality check of a checkpoint: forward speed, tracking error, yaw drift, falls, distance,
+foot air time and stance slip at fixed forward commands (``glad_rl.eval.walk``).
+
+    python recipes/eval_walk.py --checkpoint checkpoints/glad_s1_flat.pt --out runs/walk   # 64 robots, flat
+    python recipes/eval_walk.py --checkpoint CKPT --terrain layout --level 3 --backend warp --device cuda \\
+        --out runs/walk_l3
+
+Defaults: 64 robots per command, vx in {0.5, 1.0, 1.5} m/s, 10 s each, measured after a 2 s settle,
+stage-1 env (no noise or pushes), the checkpoint's own env settings otherwise. Writes ``walk.json`` and
+``walk.md`` under ``--out`` and prints the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="PPO checkpoint (.pt)")
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--robots", type=int, default=64, help="robots per command")
+    p.add_argument("--commands", default="0.5,1.0,1.5", help="comma-separated forward commands (m/s)")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds per command")
+    p.add_argument("--settle", type=float, default=2.0, help="seconds before measuring")
+    p.add_argument("--terrain", default="flat", choices=("flat", "layout"),
+                   help="flat ground, or the stage's curriculum layout at --level")
+    p.add_argument("--level", type=int, default=0, help="curriculum level of every robot (--terrain layout)")
+    p.add_argument("--env-stage", type=int, default=1, choices=(1, 2),
+                   help="env randomisation of this training stage (1: none)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output directory")
+    args = p.parse_args(argv)
+    try:
+        args.commands = tuple(float(v) for v in args.commands.split(",") if v.strip())
+    except ValueError:
+        p.error(f"--commands must be comma-separated numbers, got {args.commands!r}")
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    from glad_rl.envs import make_env
+    from glad_rl.eval.walk import WalkCheckConfig, walk_check, walk_markdown, write_walk_results
+    from glad_rl.training.checkpoint import load_checkpoint
+    from glad_rl.training.policy import load_policy
+
+    cfg = WalkCheckConfig(commands=args.commands, num_robots=args.robots, duration_s=args.duration,
+                          settle_s=args.settle, terrain=args.terrain, level=args.level, seed=args.seed)
+    try:
+        cfg.validate()
+        state = load_checkpoint(args.checkpoint)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    overrides = dict(state["config"].get("env_overrides", {}))
+    policy = load_policy(args.checkpoint, device=args.device)
+
+    def build(vx: float):
+        kwargs = {**overrides, "fixed_command": (vx, 0.0, 0.0), "episode_length_s": args.duration + 1}
+        env = make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage,
+                       terrain=None if args.terrain == "layout" else "flat", device=args.device,
+                       seed=args.seed, **kwargs)
+        if args.terrain == "layout":
+            if args.level >= env.scene.num_levels:
+                raise SystemExit(f"error: --level {args.level} is outside 0..{env.scene.num_levels - 1}")
+            env.levels.fill_(args.level)
+        return env
+
+    results = walk_check(policy, build, cfg)
+    meta = {"checkpoint": args.checkpoint, "iteration": int(state["iteration"]), "encoder": state["encoder"],
+            "backend": args.backend, "device": args.device, "env_stage": args.env_stage,
+            "config": {k: v for k, v in vars(cfg).items()}}
+    path = write_walk_results(results, args.out, meta)
+    print(walk_markdown(results))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
