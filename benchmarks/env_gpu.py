@@ -3,8 +3,9 @@
 ``python benchmarks/env_gpu.py --num-envs 1024,4096,8192 --out results/``  (GPU, ~5 min incl. compile)
 ``python benchmarks/env_gpu.py --device cpu --num-envs 4 --steps 5 --out /tmp/b``  (smoke test)
 
-For each env count: ``make_env(backend="warp", stage=2)`` (stage-2 curriculum terrain, full actor and
-critic observations, rewards, terminations, resets, randomisation) is stepped with
+For each env count: ``make_env(backend="warp", stage=2)`` (the stage-2 curriculum terrain by default;
+``--stage`` and ``--terrain flat`` pick others; full actor and critic observations, rewards,
+terminations, resets, randomisation) is stepped with
 ``step_and_maybe_reset`` under a fixed seeded random action. In the same run, on the same compiled
 model and data (the env's own backend), the ``substeps`` physics steps of a policy step are captured
 in one CUDA graph and replayed alone: the physics ceiling. Also reported: the share of env time inside
@@ -73,12 +74,13 @@ class _PhysicsTimer:
 
 
 def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.device, profile_steps: int,
-          out: Path) -> dict:
+          out: Path, stage: int = 2, terrain: str | None = None) -> dict:
     import mujoco_warp as mjw
     import warp as wp
 
     t_build = time.perf_counter()
-    env = make_env(backend="warp", num_envs=num_envs, stage=2, device=str(device), seed=0)
+    env = make_env(backend="warp", num_envs=num_envs, stage=stage, terrain=terrain, device=str(device),
+                   seed=0)
     backend = env.backend
     gen = torch.Generator(device=device).manual_seed(0)
     action = 0.3 * torch.randn(num_envs, env.action_spec.shape[-1], generator=gen, device=device)
@@ -166,6 +168,8 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--profile-steps", type=int, default=10)
     p.add_argument("--device", default="cuda")
+    p.add_argument("--stage", type=int, choices=(1, 2), default=2)
+    p.add_argument("--terrain", default=None, help="None: the stage's curriculum layout; or flat")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     counts = [int(v) for v in args.num_envs.split(",")]
@@ -176,7 +180,8 @@ def main() -> None:
 
     results = []
     for n in counts:
-        results.append(bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, args.out))
+        results.append(bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, args.out,
+                             args.stage, args.terrain))
         r = results[-1]
         print(f"[{n} envs] env {r['env_step_ms']:.2f} ms/step, raw {r['raw_step_ms']:.2f} ms/step, "
               f"build+warmup {r['build_and_warmup_s']:.0f} s", flush=True)
@@ -186,7 +191,7 @@ def main() -> None:
                 f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items())}
     (args.out / "env_gpu.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
 
-    print(f"\nwarp backend, stage-2 terrain, {card}")
+    print(f"\nwarp backend, stage {args.stage}, terrain {args.terrain or 'curriculum layout'}, {card}")
     head = (f"{'envs':>6} {'env steps/s':>12} {'raw steps/s':>12} {'env/raw':>8} {'physics %':>9} "
             f"{'nacon/max':>11} {'nefc/max':>10} {'overflow':>8} {'hfield cap':>10}")
     print(head)
