@@ -30,6 +30,9 @@ train() {  # train SECONDS ARGS...: the recipe under a SIGINT deadline; warp's p
 }
 
 ckpt="$run/checkpoints/last.pt"
+# A copy of the newest checkpoint under $OUT every minute, in case the call is cut short.
+( while sleep 60; do [ -f "$ckpt" ] && cp "$ckpt" "$out/last.pt.part" && mv "$out/last.pt.part" "$out/last.pt"; done ) &
+copier=$!
 if [ -f "$ckpt" ]; then
   train "$secs" --resume "$ckpt" --iterations 1000000 --no-progress
 elif [ -n "${RESUME_FROM:-}" ] && [ -f "$RESUME_FROM" ]; then
@@ -47,6 +50,7 @@ else
   fi
 fi
 
+kill $copier 2>/dev/null
 [ -f "$ckpt" ] && cp "$ckpt" "$out/last.pt"
 tar czf "$out/logs.tgz" -C "$run" logs train.log 2>/dev/null
 python recipes/plot_training.py "$run" --out "$out/curves.png" >/dev/null 2>&1 || true
