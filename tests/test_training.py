@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import signal
 import subprocess
 import sys
@@ -106,13 +107,20 @@ def test_stage_two_starts_from_stage_one_checkpoint(tmp_path):
 
 
 @pytest.mark.slow
-def test_first_minibatch_ratio_is_one(tmp_path):
-    trainer = build_trainer(tiny_cfg(tmp_path))
+@pytest.mark.parametrize("speed", [{}, {"amp": True, "compile": True}], ids=["fp32", "amp+compile"])
+def test_first_minibatch_ratio_is_one(tmp_path, speed):
+    """Also with the speed knobs: the bf16 encoders and compiled networks compute the rollout's and the
+    loss's passes alike, so the first PPO ratio stays 1 (and the logged tracking errors are finite)."""
+    cfg = tiny_cfg(tmp_path)
+    cfg.ppo = dataclasses.replace(cfg.ppo, **speed)
+    trainer = build_trainer(cfg)
     batch = trainer.collector.rollout()
     with torch.no_grad():
         trainer.gae(batch)
         out = trainer.compute_loss(batch.reshape(-1))
     assert abs(float(out["max_ratio"]) - 1) < 1e-5 and abs(float(out["mean_ratio"]) - 1) < 1e-5
+    metrics = trainer.train_iteration()
+    assert metrics["lin_vel_error"] >= 0 and metrics["yaw_rate_error"] >= 0
 
 
 @pytest.mark.slow

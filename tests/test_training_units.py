@@ -95,6 +95,8 @@ def test_recipe_flags_build_typed_config(load_script):
     assert "compile_math" not in cfg.env_overrides
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--compile-math"]))
     assert cfg.env_overrides == {"compile_math": True}
+    cfg, _ = recipe.config_from_args(recipe.parse_args(["--preset", "walk", "--amp", "true"]))
+    assert cfg.env_overrides == {"preset": "walk"} and cfg.ppo.amp is True and cfg.ppo.compile is False
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
 

@@ -1,0 +1,82 @@
+"""The locomotion-quality check on scripted policies whose answers are known, and its recipe."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from tensordict.nn import TensorDictModule
+
+from glad_rl.envs import make_env
+from glad_rl.eval.walk import WALK_METRICS, WalkCheckConfig, run_walk, walk_check, walk_markdown
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def zero_policy():
+    """Holds the stand pose (zero action offsets)."""
+    return TensorDictModule(lambda proprio: torch.zeros(proprio.shape[0], 29), in_keys=["proprio"],
+                            out_keys=["action"])
+
+
+def stand_env(vx, n=3, **kw):
+    # 30 Hz PD gains hold the nominal pose passively (glad_rl.envs.robots.g1), so a zero action stands.
+    return make_env(num_envs=n, terrain="flat", seed=0, fixed_command=(vx, 0.0, 0.0), episode_length_s=3.0,
+                    pd_natural_freq_hz=30.0, **kw)
+
+
+def test_a_standing_robot_neither_walks_nor_falls():
+    cfg = WalkCheckConfig(commands=(1.0,), num_robots=3, duration_s=1.5, settle_s=0.5)
+    r = run_walk(zero_policy(), stand_env(1.0), 1.0, cfg)
+    m = r.metrics
+    assert set(m) == set(WALK_METRICS)
+    assert r.fallen == 0 and m["fall_rate"] == 0.0
+    assert abs(m["forward_speed"]) < 0.05 and m["distance"] < 0.05
+    assert m["tracking_error"] == pytest.approx(1.0, abs=0.05)  # it was asked for 1 m/s and stood
+    assert m["yaw_drift"] < 0.1 and m["stance_slip"] < 0.05
+
+
+def test_a_robot_that_cannot_hold_itself_up_falls():
+    """At the 10 Hz training gains the PD alone folds within about a second (glad_rl.envs.robots.g1)."""
+    env = make_env(num_envs=2, terrain="flat", seed=0, fixed_command=(0.5, 0.0, 0.0), episode_length_s=4.0)
+    r = run_walk(zero_policy(), env, 0.5, WalkCheckConfig(num_robots=2, duration_s=3.0, settle_s=0.2))
+    assert r.fallen == 2 and r.metrics["fall_rate"] == 1.0
+
+
+def test_walk_check_runs_every_command_and_writes_a_table(tmp_path):
+    from glad_rl.eval.walk import write_walk_results
+
+    cfg = WalkCheckConfig(commands=(0.5, 1.5), num_robots=2, duration_s=0.4, settle_s=0.1)
+    results = walk_check(zero_policy(), lambda vx: stand_env(vx, n=2), cfg)
+    assert [r.command_vx for r in results] == [0.5, 1.5]
+    table = walk_markdown(results)
+    assert table.count("\n") == 4 and "tracking_error (m/s)" in table
+    path = write_walk_results(results, tmp_path, {"checkpoint": "scripted"})
+    saved = json.loads(path.read_text())
+    assert saved["meta"]["checkpoint"] == "scripted" and len(saved["results"]) == 2
+    assert (tmp_path / "walk.md").read_text() == table
+
+
+@pytest.mark.parametrize("bad,match", [({"commands": ()}, "commands"), ({"num_robots": 0}, "num_robots"),
+                                       ({"settle_s": 10.0}, "settle_s"), ({"terrain": "moon"}, "terrain"),
+                                       ({"level": -1}, "level")])
+def test_bad_config_raises_naming_the_field(bad, match):
+    with pytest.raises(ValueError, match=match):
+        WalkCheckConfig(**bad).validate()
+
+
+def test_recipe_on_a_trained_checkpoint(tmp_path, load_script):
+    """The recipe end to end on a 1-iteration checkpoint (its numbers mean nothing; the files must exist)."""
+    from glad_rl.training import build_trainer, small_demo_config
+
+    cfg = small_demo_config(num_envs=2, iterations=1, out=str(tmp_path / "run"), env_overrides={"preset": "walk"})
+    trainer = build_trainer(cfg)
+    trainer.train(progress=False)
+    recipe = load_script("recipes/eval_walk.py")
+    out = tmp_path / "walk"
+    assert recipe.main(["--checkpoint", str(trainer.last_path), "--robots", "2", "--commands", "1.0",
+                        "--duration", "0.3", "--settle", "0.1", "--out", str(out)]) == 0
+    saved = json.loads((out / "walk.json").read_text())
+    assert saved["meta"]["iteration"] == 1 and saved["results"][0]["command_vx"] == 1.0
+    assert recipe.main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
