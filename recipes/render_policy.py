@@ -1,10 +1,16 @@
-"""Render a trained policy walking: PNG frames plus one frame-strip PNG for the docs.
+"""Render a trained policy walking: PNG frames, one frame-strip PNG and a video (MP4 or GIF).
 
     MUJOCO_GL=egl python recipes/render_policy.py --checkpoint runs/glad_s1/checkpoints/last.pt \
-        --terrain flat --steps 150 --out runs/glad_s1/render
+        --terrain flat --steps 150 --out runs/glad_s1/render --video walk.mp4
+    MUJOCO_GL=osmesa python recipes/render_policy.py --checkpoint checkpoints/glad_s1_flat.pt \
+        --command 1.0 --steps 200 --every 2 --width 320 --height 240 --out /tmp/r --video docs/img/walk.gif
 
-Runs one robot on the CPU backend with the policy's mean action (deterministic) and writes
-``frame_XXXXX.png`` and ``strip.png`` (``--strip`` frames side by side) to ``--out``.
+Runs one robot on the CPU backend with the policy's mean action (deterministic), with the checkpoint's
+env settings (preset and overrides), and writes ``frame_XXXXX.png`` and ``strip.png`` (``--strip`` frames
+side by side) to ``--out``. ``--video`` also writes the frames as a video at the rollout's real speed
+(``.mp4`` through imageio's ffmpeg wheel, ``.gif`` through Pillow; ``pip install -e ".[render]"``).
+``--command VX`` holds a fixed forward command of VX m/s (no heading controller); without it the
+training commands are sampled.
 """
 
 from __future__ import annotations
@@ -21,7 +27,22 @@ import matplotlib.pyplot as plt  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
 from glad_rl.envs.view import render_rollout  # noqa: E402
+from glad_rl.training.checkpoint import load_checkpoint  # noqa: E402
 from glad_rl.training.policy import load_policy  # noqa: E402
+
+
+def write_video(frames: list[Path], path: Path, fps: float) -> None:
+    """The PNG ``frames`` as one video at ``fps``: MP4 (H.264 via imageio-ffmpeg) or looping GIF."""
+    import imageio.v3 as iio
+
+    images = [iio.imread(f)[..., :3] for f in frames]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.suffix.lower() == ".gif":
+        iio.imwrite(path, images, duration=1000.0 / fps, loop=0)
+    elif path.suffix.lower() == ".mp4":
+        iio.imwrite(path, images, fps=fps, codec="libx264", macro_block_size=8)
+    else:
+        raise ValueError(f"--video must end in .mp4 or .gif, got {path}")
 
 
 def write_strip(frames: list[Path], path: Path, count: int, dt_s: float) -> None:
@@ -46,16 +67,28 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--every", type=int, default=3, help="write every n-th policy step")
     p.add_argument("--strip", type=int, default=8, help="frames in strip.png")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--command", type=float, default=None, help="fixed forward command (m/s)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--video", type=Path, default=None, help="also write the frames as .mp4 or .gif")
     p.add_argument("--out", required=True, type=Path)
     a = p.parse_args(argv)
+    if a.video is not None and a.video.suffix.lower() not in (".mp4", ".gif"):
+        p.error(f"--video must end in .mp4 or .gif, got {a.video}")
     if "MUJOCO_GL" not in os.environ:
         raise SystemExit("set MUJOCO_GL (egl or osmesa on a headless machine), e.g. MUJOCO_GL=egl python ...")
+    overrides = dict(load_checkpoint(a.checkpoint)["config"].get("env_overrides", {}))
+    if a.command is not None:
+        overrides["fixed_command"] = (a.command, 0.0, 0.0)
     policy = load_policy(a.checkpoint)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
         frames = render_rollout(a.out, None if a.terrain == "layout" else a.terrain, a.stage, a.steps, a.seed,
-                                every=a.every, policy=policy)
-    write_strip(frames, a.out / "strip.png", a.strip, dt_s=a.every * 0.02)
-    print(f"wrote {len(frames)} frames and strip.png to {a.out}")
+                                every=a.every, width=a.width, height=a.height, policy=policy, **overrides)
+    dt_s = a.every * 0.02
+    write_strip(frames, a.out / "strip.png", a.strip, dt_s=dt_s)
+    if a.video is not None:
+        write_video(frames, a.video, fps=1.0 / dt_s)
+    print(f"wrote {len(frames)} frames and strip.png to {a.out}" + (f", video {a.video}" if a.video else ""))
 
 
 if __name__ == "__main__":

@@ -34,3 +34,24 @@ def test_plot_attention_recipe_smoke(tmp_path):
     assert path.endswith("attention.png") and (tmp_path / "attention.png").stat().st_size > 10_000
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "glad", "--terrains", "moon", "--out", str(tmp_path)])
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_render_recipe_writes_a_video_of_its_frames(tmp_path, load_script, suffix):
+    import imageio.v3 as iio
+    import matplotlib.image
+
+    recipe = load_script("recipes/render_policy.py")
+    frames = []
+    for i in range(6):
+        img = np.zeros((48, 64, 3), dtype=np.uint8)
+        img[:, i * 10:(i + 1) * 10] = 255  # a bar moving right
+        frames.append(tmp_path / f"frame_{i:05d}.png")
+        matplotlib.image.imsave(frames[-1], img)
+    video = tmp_path / f"walk{suffix}"
+    recipe.write_video(frames, video, fps=10.0)
+    back = iio.imread(video)
+    assert back.shape[0] == 6 and back.shape[1:3] == (48, 64)
+    assert back[3, :, 35].mean() > 200 and back[3, :, 5].mean() < 50  # frame 3 shows the bar at x 30-40
+    with pytest.raises(ValueError, match=".mp4 or .gif"):
+        recipe.write_video(frames, tmp_path / "walk.avi", fps=10.0)
