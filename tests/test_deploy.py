@@ -225,3 +225,15 @@ def test_runner_rejects_bad_readings(exported, tmp_path):
     other.write_text(json.dumps({"weights": [1, 2]}))
     with pytest.raises(ValueError, match="not a glad_rl policy sidecar"):
         PolicyRunner(result.onnx_path, sidecar=other)
+
+
+def test_rehearsal_drives_a_plain_mujoco_g1_until_it_falls(exported):
+    """The runner drives MuJoCo directly (no env): a barely trained policy falls, and the rehearsal stops
+    there and says so."""
+    from glad_rl.deploy.rehearsal import rehearse
+
+    _, result = exported("glad")
+    r = rehearse(result.onnx_path, command=(1.0, 0.0, 0.0), seconds=3.0)
+    assert r.fell and 0.0 < r.time_s < 3.0
+    assert r.base_xy.shape == (round(r.time_s / 0.02) + 1, 2) and np.isfinite(r.base_xy).all()
+    assert r.distance_x == pytest.approx(r.base_xy[-1, 0] - r.base_xy[0, 0])
