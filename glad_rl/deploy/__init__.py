@@ -24,5 +24,6 @@ from glad_rl.deploy.rehearsal import RehearsalResult, rehearse
 from glad_rl.deploy.runner import PolicyRunner, RobotState, RunnerStep
 
 __all__ = ["DeployPolicy", "ExportResult", "INPUT_NAMES", "OUTPUT_NAMES", "PolicyRunner", "RehearsalResult",
-           "RobotState", "RunnerStep", "checkpoint_env_config", "rehearse", "export_onnx", "export_policy", "load_deploy_policy",
-           "load_sidecar", "make_session", "onnx_actions", "sidecar_path", "verify_onnx"]
+           "RobotState", "RunnerStep", "checkpoint_env_config", "export_onnx", "export_policy",
+           "load_deploy_policy", "load_sidecar", "make_session", "onnx_actions", "rehearse", "sidecar_path",
+           "verify_onnx"]
