@@ -1,0 +1,93 @@
+"""Turn a training checkpoint into a shipped one: optimiser state stripped, plus a provenance sidecar.
+
+    python recipes/ship_checkpoint.py --checkpoint RUN/checkpoints/last.pt --run RUN --name glad_s1_flat \\
+        --card "NVIDIA H100 80GB HBM3" --command "python recipes/ppo_glad.py ..." --walk runs/walk/walk.json
+
+Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.policy.load_policy``,
+``recipes/eval_glad.py``, ``recipes/export_policy.py`` and ``--init-from``; no optimiser moments, so a
+``--resume`` of it restarts Adam's) and ``checkpoints/<name>.json``: commit, command(s), iterations, env steps, training wall time
+(the run's logged ``iteration_time_s``), card, and the quality-check numbers of ``--walk`` (a
+``recipes/eval_walk.py`` ``walk.json``) when given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+MAX_BYTES = 8 * 2**20  # the repository's limit for a shipped checkpoint
+
+
+def logged_sum(run: Path, name: str) -> float | None:
+    """Sum of the run's logged scalar ``name`` (torchrl CSV logger: ``step,value`` rows), or None."""
+    path = run / "logs" / "scalars" / f"{name}.csv"
+    if not path.is_file():
+        return None
+    with path.open() as f:
+        return sum(float(row[1]) for row in csv.reader(f) if len(row) == 2)
+
+
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, help="training checkpoint (.pt)")
+    p.add_argument("--name", required=True, help="shipped file stem, e.g. glad_s1_flat")
+    p.add_argument("--run", default=None, help="the run directory (its logs give the wall time)")
+    p.add_argument("--command", action="append", default=[], help="a command that made it (repeatable)")
+    p.add_argument("--card", default=None, help="the accelerator it trained on")
+    p.add_argument("--walk", default=None, help="walk.json of recipes/eval_walk.py on this checkpoint")
+    p.add_argument("--note", default=None, help="free text for the sidecar")
+    p.add_argument("--out", default="checkpoints", help="output directory")
+    args = p.parse_args(argv)
+
+    from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
+
+    try:
+        state = load_checkpoint(args.checkpoint)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    opt = state["optimizer"]
+    state["optimizer"] = {"state": {}, "param_groups": opt["param_groups"]}  # Adam moments dropped
+    state.pop("rank_states", None)
+    out = Path(args.out)
+    path = save_checkpoint({k: v for k, v in state.items() if k not in ("format", "version")},
+                           out / f"{args.name}.pt")
+    size = path.stat().st_size
+    if size > MAX_BYTES:
+        print(f"error: {path} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit",
+              file=sys.stderr)
+        return 2
+    cfg = state["config"]
+    iterations = int(state["iteration"])
+    run = Path(args.run) if args.run else None
+    meta = {
+        "name": args.name, "file": path.name, "bytes": size, "commit": git_commit(),
+        "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],
+        "iterations": iterations,
+        "env_steps": iterations * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
+        "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_overrides": cfg["env_overrides"],
+        "seed": cfg["seed"], "train_wall_time_s": logged_sum(run, "iteration_time_s") if run else None,
+        "card": args.card, "shipped": time.strftime("%Y-%m-%d"), "note": args.note,
+        "walk_check": json.loads(Path(args.walk).read_text()) if args.walk else None,
+    }
+    sidecar = path.with_suffix(".json")
+    sidecar.write_text(json.dumps(meta, indent=2) + "\n")
+    print(f"wrote {path} ({size / 2**20:.1f} MB) and {sidecar}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""recipes/ship_checkpoint.py: a stripped checkpoint that still loads everywhere, and its provenance."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, load_policy, small_demo_config
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    cfg = small_demo_config(num_envs=2, iterations=2, checkpoint_every=2, out=str(out),
+                            ppo=PPOConfig(steps_per_env=4, epochs=1, minibatches=1))
+    trainer = build_trainer(cfg)
+    trainer.train(progress=False)
+    trainer.env.close()
+    return out, trainer.last_path
+
+
+def test_shipped_checkpoint_loads_and_says_where_it_came_from(run, tmp_path, load_script):
+    out, ckpt = run
+    walk = tmp_path / "walk.json"
+    walk.write_text(json.dumps({"results": [{"command_vx": 1.0, "metrics": {"tracking_error": 0.1}}]}))
+    recipe = load_script("recipes/ship_checkpoint.py")
+    assert recipe.main(["--checkpoint", str(ckpt), "--run", str(out), "--name", "tiny", "--card", "cpu",
+                        "--command", "python recipes/ppo_glad.py", "--walk", str(walk),
+                        "--out", str(tmp_path / "ship")]) == 0
+    shipped = tmp_path / "ship" / "tiny.pt"
+    state = load_checkpoint(shipped)
+    assert state["optimizer"]["state"] == {} and state["iteration"] == 2
+    assert shipped.stat().st_size < ckpt.stat().st_size
+    original, stripped = load_policy(ckpt), load_policy(shipped)
+    for (k, a), (_, b) in zip(original.state_dict().items(), stripped.state_dict().items(), strict=True):
+        if torch.is_tensor(a):
+            assert torch.equal(a, b), k
+    meta = json.loads((tmp_path / "ship" / "tiny.json").read_text())
+    assert meta["iterations"] == 2 and meta["env_steps"] == 2 * 2 * 4 and meta["card"] == "cpu"
+    assert meta["train_wall_time_s"] > 0 and meta["walk_check"]["results"][0]["command_vx"] == 1.0
+    assert meta["commands"] == ["python recipes/ppo_glad.py"]
+
+
+def test_a_non_checkpoint_is_refused(tmp_path, load_script, capsys):
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a checkpoint")
+    recipe = load_script("recipes/ship_checkpoint.py")
+    assert recipe.main(["--checkpoint", str(bad), "--name", "x", "--out", str(tmp_path)]) == 2
+    assert "not a glad_rl checkpoint" in capsys.readouterr().err
