@@ -5,9 +5,9 @@
 
 Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.policy.load_policy``,
 ``recipes/eval_glad.py``, ``recipes/export_policy.py`` and ``--init-from``; no optimiser moments, so a
-``--resume`` of it restarts Adam's) and ``checkpoints/<name>.json``: commit, command(s), iterations, env steps, training wall time
-(the run's logged ``iteration_time_s``), card, and the quality-check numbers of ``--walk`` (a
-``recipes/eval_walk.py`` ``walk.json``) when given.
+``--resume`` of it restarts Adam's) and ``checkpoints/<name>.json``: commit, command(s), iterations,
+env steps, training wall time (the run's logged ``iteration_time_s``), card, and the quality-check
+numbers of ``--walk`` (a ``recipes/eval_walk.py`` ``walk.json``) when given.
 """
 
 from __future__ import annotations
