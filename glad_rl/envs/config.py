@@ -197,17 +197,22 @@ class EnvConfig:
 #: :func:`make_config` takes them). ``"paper"``: the defaults above (legged_gym / unitree_rl_gym terms with a
 #: termination penalty and an alive bonus). ``"walk"``: mjlab's G1 velocity task
 #: (``mjlab/tasks/velocity/velocity_env_cfg.py``, ``config/g1/env_cfgs.py``): exp-kernel tracking 2.0 / 2.0
-#: (sigma^2 0.25 / 0.5), upright and a per-joint posture prior, foot clearance and swing height, slip,
-#: action rate -0.1, no termination penalty or alive bonus, no air-time term, 10 % standing commands and
-#: flat tiles in the curriculum layout (2 of 9 terrain columns). Both stay inside the paper's "standard
-#: locomotion rewards without handcrafted foothold rewards or terrain-specific shaping"; the actor's
-#: observations are the paper's in both (no base linear velocity).
+#: (sigma^2 0.25 / 0.5), upright and a per-joint posture prior, foot clearance and swing height, slip, no
+#: termination penalty or alive bonus, no air-time term, 10 % standing commands and flat tiles in the
+#: curriculum layout (2 of 9 terrain columns), with one change: action rate -0.01 (legged_gym's), not
+#: mjlab's -0.1. At the initial action noise (std 1 on 29 joints, E|a_t - a_t-1|^2 = 58) -0.1 costs 5.8 per
+#: second against about 1.6 of positive terms for a falling robot, and since our terminations (pelvis
+#: height, pelvis / torso / head contact; mjlab ends only on a 70 deg tilt) let a robot end its episode,
+#: dying early paid: in a 16-env CPU run the mean episode length fell from 58 to 8 steps within 80
+#: iterations (docs/RESULTS.md). Both presets stay inside the paper's "standard locomotion rewards without
+#: handcrafted foothold rewards or terrain-specific shaping"; the actor's observations are the paper's in
+#: both (no base linear velocity).
 ENV_PRESETS: dict[str, dict] = {
     "paper": {},
     "walk": {
         "track_lin_vel_xy": 2.0, "track_ang_vel_z": 2.0, "tracking_sigma": 0.25, "tracking_sigma_yaw": 0.5,
         "orientation": 0.0, "upright": 1.0, "posture": 1.0, "joint_limits": -1.0, "torques": 0.0,
-        "action_rate": -0.1, "feet_air_time": 0.0, "feet_slip": -0.1, "foot_clearance": -2.0,
+        "action_rate": -0.01, "feet_air_time": 0.0, "feet_slip": -0.1, "foot_clearance": -2.0,
         "foot_swing_height": -0.25, "termination": 0.0, "alive": 0.0, "standing_fraction": 0.1,
         "layout_types": ("flat", "flat", "stairs_up", "stairs_down", "random_grid", "random_rough", "slopes",
                          "stepping_stones", "gaps"),
