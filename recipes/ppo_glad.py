@@ -31,6 +31,7 @@ from pathlib import Path
 
 from glad_rl.cli import OneLineErrorParser, fail, parse_bool, plural, quiet_warp
 from glad_rl.collectors import COLLECTORS
+from glad_rl.envs.config import ENV_PRESETS
 from glad_rl.training.config import (
     BACKEND_NAMES,
     COURSE_NAMES,
@@ -63,6 +64,8 @@ PPO_HELP = {
     "clip_value": "clip the value loss as the ratio is clipped",
     "normalize_advantage": "normalise the advantages over the whole rollout",
     "collector": "rollout collector: torchrl (torchrl's Collector) or lean (glad_rl's RolloutCollector)",
+    "amp": "terrain encoders in bf16 under autocast (MLPs, action distribution, log-probs stay float32)",
+    "compile": "torch.compile the CNNs, attention blocks and MLPs (glad_rl.modules.compile_networks)",
 }
 PROG = "ppo_glad.py"
 
@@ -104,6 +107,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--terrain", choices=("curriculum", "flat", *COURSE_NAMES),
                    help=f"curriculum (the stage's ten-level layout), flat, or test course a-d "
                         f"{_defaults('terrain')}")
+    p.add_argument("--preset", choices=sorted(ENV_PRESETS),
+                   help="named set of reward / command / layout choices (glad_rl.envs.config.ENV_PRESETS): "
+                        "paper (legged_gym terms) or walk (mjlab's G1 velocity task) (default paper)")
     p.add_argument("--iterations", type=int,
                    help=f"total PPO iterations of the run {_defaults('iterations')}")
     p.add_argument("--seed", type=int, help=f"seed of everything random {_defaults('seed')}")
@@ -157,6 +163,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     given = {k: v for k, v in vars(args).items() if v is not None and k not in launch_flags}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
     env_given = {"compile_math": True} if given.pop("compile_math", None) else {}  # a speed knob, resumable
+    preset = given.pop("preset", None)
     if given.get("terrain") == "curriculum":
         given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
     if args.resume is not None:
@@ -170,6 +177,9 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
         except (FileNotFoundError, ValueError) as err:
             raise ValueError(f"--resume: {err}") from None
         cfg = TrainConfig.from_dict(state["config"])
+        saved_preset = cfg.env_overrides.get("preset", "paper")
+        if preset is not None and preset != saved_preset:
+            raise ValueError(f"--preset {preset} conflicts with the resumed run's {saved_preset!r}")
         for k, v in {**given, **ppo_given}.items():
             current = getattr(cfg.ppo if k in PPO_FLAGS else cfg, k, None)
             if k not in (*RESUME_OVERRIDES, "resume", "encoder") and v != current:
@@ -192,6 +202,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     for k, v in given.items():
         setattr(cfg, k, v)
     cfg.ppo = dataclasses.replace(cfg.ppo, **ppo_given)
+    if preset is not None:
+        env_given["preset"] = preset
     cfg.env_overrides = {**cfg.env_overrides, **env_given}
     return cfg, demo
 
