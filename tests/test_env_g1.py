@@ -264,7 +264,7 @@ def test_fused_step_and_maybe_reset_equals_torchrls(stage, branch_free):
 def test_importing_the_envs_leaves_omp_num_threads_alone():
     """Thread counts are the user's: the env sets torch's only around its own ops (test above)."""
     env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
-    code = "import os, glad_rl.envs; print(os.environ.get('OMP_NUM_THREADS'))"
+    code = "import os; from glad_rl.envs import make_env; print(os.environ.get('OMP_NUM_THREADS'))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "None", out.stdout
 
