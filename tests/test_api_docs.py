@@ -54,7 +54,7 @@ def test_readme_python_blocks_run(tmp_path, monkeypatch, one_torch_thread):
     blocks = _blocks(ROOT / "README.md", "python")
     assert len(blocks) >= 2
     for i, code in enumerate(blocks):
-        namespace = _robot_side(tmp_path) if "PolicyRunner" in code else {}
+        namespace = _robot_side(tmp_path) if "policy.onnx" in code else {}
         exec(compile(code, f"README.md python block {i}", "exec"), namespace)
         if "PolicyRunner" in code:
             assert len(namespace["sent"]) == 1  # the block ran one control step
