@@ -17,6 +17,7 @@ and the contact-buffer peaks (``peak_nacon`` of ``naconmax``, ``peak_nefc`` of `
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import platform
 import statistics
@@ -24,6 +25,7 @@ import time
 from pathlib import Path
 
 import torch
+from torchrl.envs import EnvBase
 
 from glad_rl.envs import make_env
 
@@ -74,13 +76,17 @@ class _PhysicsTimer:
 
 
 def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.device, profile_steps: int,
-          out: Path, stage: int = 2, terrain: str | None = None) -> dict:
+          out: Path, stage: int = 2, terrain: str | None = None, generic_reset: bool = False) -> dict:
     import mujoco_warp as mjw
     import warp as wp
 
     t_build = time.perf_counter()
     env = make_env(backend="warp", num_envs=num_envs, stage=stage, terrain=terrain, device=str(device),
                    seed=0)
+    if generic_reset:  # torchrl's step_and_maybe_reset (host reads of the done flags) + the action check
+        env.step_and_maybe_reset = functools.partial(EnvBase.step_and_maybe_reset, env)
+    else:
+        env.cfg.check_action = False  # as the training env is built
     backend = env.backend
     gen = torch.Generator(device=device).manual_seed(0)
     action = 0.3 * torch.randn(num_envs, env.action_spec.shape[-1], generator=gen, device=device)
@@ -170,6 +176,9 @@ def main() -> None:
     p.add_argument("--device", default="cuda")
     p.add_argument("--stage", type=int, choices=(1, 2), default=2)
     p.add_argument("--terrain", default=None, help="None: the stage's curriculum layout; or flat")
+    p.add_argument("--generic-reset", action="store_true",
+                   help="torchrl's generic step_and_maybe_reset and the action check (the path before the "
+                        "env's fused reset); default: the fused reset, no action check")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     counts = [int(v) for v in args.num_envs.split(",")]
@@ -181,7 +190,7 @@ def main() -> None:
     results = []
     for n in counts:
         results.append(bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, args.out,
-                             args.stage, args.terrain))
+                             args.stage, args.terrain, args.generic_reset))
         r = results[-1]
         print(f"[{n} envs] env {r['env_step_ms']:.2f} ms/step, raw {r['raw_step_ms']:.2f} ms/step, "
               f"build+warmup {r['build_and_warmup_s']:.0f} s", flush=True)
