@@ -16,6 +16,7 @@ set -u
 run=${1:?usage: train_on_device.sh RUN_DIR SECONDS [flags ...]}; secs=${2:?seconds}; shift 2
 out=${OUT:-/tmp/out}
 mkdir -p "$out" "$run"
+if [ "$secs" -lt 60 ]; then echo "train_on_device.sh: only $secs s left, not starting"; exit 0; fi
 start=$(date +%s)
 left() { echo $(( secs - ($(date +%s) - start) )); }
 
