@@ -25,7 +25,7 @@ import torch
 
 from glad_rl.envs.backends.mjcpu import MujocoCpuBackend
 from glad_rl.envs.backends.mjwarp import MujocoWarpBackend, default_contact_sizes
-from glad_rl.envs.robots.g1 import STAND_QPOS, build_model
+from glad_rl.envs.robots.g1 import STAND_QPOS, build_model, terrain_pair_ids
 from glad_rl.envs.terrain.grid import HeightGrid
 
 pytestmark = pytest.mark.slow
@@ -212,6 +212,20 @@ def test_default_contact_sizes_cover_standing(backends, plane_model):
     assert 0 < warp.peak_nacon <= warp.naconmax
 
 
+def test_contact_sizes_count_at_most_four_terrain_blocks_per_geom(plane_model):
+    """A tiled terrain pairs every collider with every block; the buffers count four blocks per collider
+    (where block corners meet), not all of them."""
+    heights = np.zeros((91, 91))
+    blocks = [HeightGrid(heights[i:i + 31, j:j + 31], 0.05, origin=(i * 0.05, j * 0.05))
+              for i in (0, 30, 60) for j in (0, 30, 60)]
+    tiled = build_model(blocks)
+    nterrain = len(terrain_pair_ids(plane_model))
+    assert len(terrain_pair_ids(tiled)) == 9 * nterrain
+    nself = plane_model.npair - nterrain
+    assert default_contact_sizes(tiled)[0] == 4 * (nself + 4 * nterrain)
+    assert default_contact_sizes(plane_model)[0] == 4 * plane_model.npair
+
+
 def test_bad_input(backends, plane_model):
     warp, _ = backends
     with pytest.raises(ValueError, match="num_envs"):
@@ -236,14 +250,20 @@ def test_missing_cuda_says_which_flag(plane_model):
         MujocoWarpBackend(plane_model, 1, 1, device="cuda")
 
 
-def test_hfield_statistical_agreement():
+@pytest.mark.parametrize("tiled", [False, True])
+def test_hfield_statistical_agreement(tiled):
     """On a flat height field the backends' contact sets differ (see module docstring), not the physics.
 
     Measured (4 G1s standing under random PD targets on a flat 81x81 hfield): the base drifts
-    apart by about 1 cm over 20 policy steps, joint angles by about 0.015 rad. Bounds: 3x that.
+    apart by about 1 cm over 20 policy steps, joint angles by about 0.015 rad. Bounds: 3x that. Tiled:
+    the same ground as 2 x 2 hfields whose corner is at the origin (the robots spawn in [0, 1]^2 m of it);
+    afterwards the pairs with every block take the per-env friction.
     """
-    grid = HeightGrid(np.zeros((41, 41)), 0.05, (-1.0, -1.0))
-    model = build_model(grid)
+    heights = np.zeros((41, 41))
+    grid = HeightGrid(heights, 0.05, (-1.0, -1.0))
+    blocks = [HeightGrid(heights[i:i + 21, j:j + 21], 0.05, grid.world_xy(i, j))
+              for i in (0, 20) for j in (0, 20)]
+    model = build_model(blocks if tiled else grid)
     warp, cpu = MujocoWarpBackend(model, N, SUBSTEPS, device="cpu"), MujocoCpuBackend(model, N, SUBSTEPS)
     gen = _reset_both((warp, cpu), seed=5)
     for _ in range(20):
@@ -255,3 +275,11 @@ def test_hfield_statistical_agreement():
     joint_err = (warp.qpos[:, 7:] - cpu.qpos[:, 7:]).abs().max().item()
     assert base_err < 0.03 and joint_err < 0.05, (base_err, joint_err)
     assert (cpu.qpos[:, 2] > 0.6).all() and (warp.qpos[:, 2] > 0.6).all()  # both still standing
+    pairs = terrain_pair_ids(model)
+    assert len(pairs) == (4 if tiled else 1) * 23
+    friction = torch.linspace(0.6, 0.9, N)
+    expected = friction.view(N, 1, 1).expand(N, len(pairs), 2)
+    for b in (warp, cpu):
+        b.set_friction(friction)
+    torch.testing.assert_close(warp._pair_friction[:, pairs, :2], expected)
+    np.testing.assert_allclose([m.pair_friction[pairs, :2] for m in cpu._models], expected.numpy(), rtol=1e-6)

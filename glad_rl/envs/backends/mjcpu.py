@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from mujoco import rollout
 
-from glad_rl.envs.robots.g1 import TERRAIN_GEOM, TORSO_BODY
+from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 __all__ = ["MujocoCpuBackend"]
 
@@ -65,9 +65,7 @@ class MujocoCpuBackend:
         self._diverged = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
         self._ctrl = np.zeros((self.num_envs, self.substeps, model.nu))
 
-        self._terrain_pairs = np.array([i for i in range(model.npair)
-                                        if TERRAIN_GEOM in (model.geom(model.pair_geom1[i]).name,
-                                                            model.geom(model.pair_geom2[i]).name)])
+        self._terrain_pairs = terrain_pair_ids(model)
         self._base_friction = model.pair_friction[self._terrain_pairs, 0].copy()
         self._torso_id = model.body(TORSO_BODY).id
         self._base_torso_mass = float(model.body_mass[self._torso_id])

@@ -23,9 +23,10 @@ import math
 import warnings
 
 import mujoco
+import numpy as np
 import torch
 
-from glad_rl.envs.robots.g1 import TERRAIN_GEOM, TORSO_BODY
+from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 try:
     import mujoco_warp as mjw
@@ -69,6 +70,11 @@ def _track_peaks(nacon: wp.array(dtype=int), ncollision: wp.array(dtype=int), ne
     wp.atomic_max(peaks, _PEAK_NEFC, nefc[world])
 
 
+# Terrain blocks (hfield geoms) one robot geom can touch at once: four where block corners meet, since
+# blocks (tiles, type strips, borders) are wider than any robot geom.
+_MAX_TERRAIN_BLOCKS_TOUCHED = 4
+
+
 def default_contact_sizes(model: mujoco.MjModel, contacts_per_pair: int = 4) -> tuple[int, int]:
     """Contact (``nconmax``, per world on average) and constraint-row (``njmax``, per world) capacity.
 
@@ -77,8 +83,10 @@ def default_contact_sizes(model: mujoco.MjModel, contacts_per_pair: int = 4) -> 
     contact pair and every geom pair that passes the contype/conaffinity filter may hold
     ``contacts_per_pair`` contacts (a box or capsule on a height-field cell gives up to 4), each
     contact takes ``2 * (condim - 1)`` pyramidal rows (``condim`` rows for an elliptic cone), plus
-    one row per limited joint and per equality constraint. An undersized buffer is never silent:
-    the backend warns with the measured peak counts.
+    one row per limited joint and per equality constraint. A tiled terrain pairs each robot geom with
+    every terrain block, but a geom touches at most :data:`_MAX_TERRAIN_BLOCKS_TOUCHED` blocks at once, so
+    its terrain pairs count that many times at most. An undersized buffer is never silent: the backend
+    warns with the measured peak counts.
     """
     if contacts_per_pair < 1:
         raise ValueError(f"contacts_per_pair must be >= 1, got {contacts_per_pair}")
@@ -90,7 +98,11 @@ def default_contact_sizes(model: mujoco.MjModel, contacts_per_pair: int = 4) -> 
             ci, ai, cj, aj = (model.geom_contype[i], model.geom_conaffinity[i],
                               model.geom_contype[j], model.geom_conaffinity[j])
             geom_pairs += bool((ci & aj) or (cj & ai))
-    npairs = model.npair + geom_pairs
+    terrain = terrain_pair_ids(model)
+    robot_geom = np.where(model.geom_bodyid[model.pair_geom1[terrain]] == 0, model.pair_geom2[terrain],
+                          model.pair_geom1[terrain])
+    touched = np.minimum(np.unique(robot_geom, return_counts=True)[1], _MAX_TERRAIN_BLOCKS_TOUCHED).sum()
+    npairs = model.npair - len(terrain) + int(touched) + geom_pairs
     condim = int(max(model.pair_dim.max(initial=1), model.geom_condim.max(initial=1)))
     elliptic = model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     rows_per_contact = condim if elliptic else max(2 * (condim - 1), 1)
@@ -123,7 +135,6 @@ class MujocoWarpBackend:
         nconmax: contacts per world on average; default from :func:`default_contact_sizes`.
         njmax: constraint rows per world; default from :func:`default_contact_sizes`.
         torso_body: name of the body :meth:`set_torso_mass` changes (Menagerie G1: ``torso_link``).
-        terrain_geom: name of the terrain geom; :meth:`set_friction` changes the contact pairs with it.
         overflow_check_every: policy steps between host reads of the overflow flags; default 1 on
             the CPU (a read costs nothing there) and 50 (1 s of simulated time at 50 Hz) on CUDA,
             where each read synchronises the host with the GPU.
@@ -131,8 +142,7 @@ class MujocoWarpBackend:
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int,
                  device: str | torch.device = "cuda", nconmax: int | None = None, njmax: int | None = None,
-                 torso_body: str = TORSO_BODY, terrain_geom: str = TERRAIN_GEOM,
-                 overflow_check_every: int | None = None):
+                 torso_body: str = TORSO_BODY, overflow_check_every: int | None = None):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if substeps < 1:
@@ -158,10 +168,9 @@ class MujocoWarpBackend:
         self.substeps = int(substeps)
         self.overflow_check_every = int(check_every)
         self._torso_id = torso_id
-        terrain_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, terrain_geom)
-        pairs = [i for i in range(model.npair) if terrain_id in (model.pair_geom1[i], model.pair_geom2[i])]
+        pairs = terrain_pair_ids(model).tolist()
         if not pairs:
-            raise ValueError(f"terrain_geom {terrain_geom!r} has no explicit contact pair in the model; "
+            raise ValueError("the model has no explicit contact pair with a terrain (world-body) geom; "
                              "set_friction changes the robot-terrain <pair> friction")
         batch = {name: self.num_envs for name in _PER_WORLD_FIELDS if _field_size(model, name) > 0}
         with wp.ScopedDevice(self._wp_device):
@@ -277,7 +286,7 @@ class MujocoWarpBackend:
 
         Menagerie's G1 collides through explicit ``<pair>`` contacts, whose friction overrides the
         geoms'; as in the CPU backend, both tangential entries of ``pair_friction`` of the pairs
-        with the terrain geom are set (self-collision pairs keep theirs).
+        with a terrain geom are set (self-collision pairs keep theirs).
         """
         friction = self._per_env(friction, "friction")
         value = friction.view(-1, 1, 1).expand(-1, len(self._terrain_pairs), 2)

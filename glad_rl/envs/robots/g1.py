@@ -2,9 +2,11 @@
 
 Source: Menagerie ``unitree_g1/scene_mjx.xml`` (which includes ``g1_mjx.xml``: primitive capsule/sphere
 colliders, explicit contact pairs, position actuators). The scene's ``floor`` plane is replaced by the
-terrain geom ``"terrain"`` (a ``HeightGrid`` hfield, or a plane) and every robot–floor pair is re-pointed
-to it, so feet, shins, thighs, hips, pelvis, torso, head, shoulders, elbows, wrists and hands all collide
-with the terrain; the self-collision pairs are kept as Menagerie ships them.
+terrain: one geom ``"terrain"`` (a ``HeightGrid`` hfield, or a plane) or, for a tiled terrain, one hfield
+geom per block (``"terrain"``, ``"terrain_1"``, ...). Every robot–floor pair is re-pointed to the terrain
+(copied once per block), so by default feet, shins, thighs, hips, pelvis, torso, head, shoulders, elbows,
+wrists and hands all collide with it (``terrain_colliders`` picks a subset by :data:`COLLIDER_GROUPS`); the
+self-collision pairs are kept as Menagerie ships them. The terrain is every geom of the world body.
 
 Sensors added here are everything the env reads besides ``qpos``/``qvel`` so that the CPU and Warp
 backends deliver contacts through ``sensordata`` identically (see :class:`SensorLayout`).
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,8 +29,9 @@ import mujoco
 import numpy as np
 
 __all__ = ["JOINT_NAMES", "NUM_JOINTS", "STAND_QPOS", "STAND_JOINT_POS", "STAND_BASE_HEIGHT", "TERRAIN_GEOM",
-           "FEET_CONTACT_GEOMS", "UNDESIRED_CONTACT_GEOMS", "FATAL_CONTACT_GEOMS", "TORSO_BODY",
-           "SensorLayout", "build_model", "menagerie_g1_dir", "pd_gains", "action_scale"]
+           "FEET_CONTACT_GEOMS", "UNDESIRED_CONTACT_GEOMS", "FATAL_CONTACT_GEOMS", "COLLIDER_GROUPS",
+           "TORSO_BODY", "SensorLayout", "build_model", "terrain_pair_ids", "menagerie_g1_dir", "pd_gains",
+           "action_scale"]
 
 #: The 29 actuated joints in Unitree's order (= Menagerie's actuator and qpos order).
 JOINT_NAMES: tuple[str, ...] = (
@@ -67,6 +71,20 @@ UNDESIRED_CONTACT_GEOMS = tuple(
     for g in ("hip", "thigh", "shin", "shoulder_yaw", "elbow_yaw", "wrist", "hand"))
 #: Contacts with the terrain that end the episode.
 FATAL_CONTACT_GEOMS = ("pelvis_collision", "torso_collision", "head_collision")
+
+
+def _sides(part: str) -> tuple[str, ...]:
+    return tuple(f"{s}_{part}_collision" for s in ("left", "right"))
+
+
+#: The robot's terrain colliders by group (``build_model(terrain_colliders=...)``): every Menagerie
+#: robot-floor pair belongs to exactly one group (23 pairs).
+COLLIDER_GROUPS: dict[str, tuple[str, ...]] = {
+    "feet": FEET_CONTACT_GEOMS, "shins": _sides("shin"), "thighs": _sides("thigh"), "hips": _sides("hip"),
+    "pelvis": ("pelvis_collision",), "torso": ("torso_collision",), "head": ("head_collision",),
+    "shoulders": _sides("shoulder_yaw"), "elbows": _sides("elbow_yaw"), "wrists": _sides("wrist"),
+    "hands": _sides("hand"),
+}
 
 # Reflected rotor inertia -> PD gains (mjlab's G1 recipe, see module docstring).
 _NATURAL_FREQ_HZ = 10.0
@@ -141,10 +159,11 @@ def action_scale(model: mujoco.MjModel) -> np.ndarray:
 def _add_sensors(spec: mujoco.MjSpec) -> None:
     contact = mujoco.mjtSensor.mjSENS_CONTACT
     geom, xbody, site = mujoco.mjtObj.mjOBJ_GEOM, mujoco.mjtObj.mjOBJ_XBODY, mujoco.mjtObj.mjOBJ_SITE
+    terrain = mujoco.mjtObj.mjOBJ_BODY  # the geoms of the world body (not its subtree): every terrain geom
     # intprm = [data bits (1 found, 2 force), reduce (3 = netforce), num]
     for i, body in enumerate(_FEET_BODIES):
         spec.add_sensor(name=f"feet_contact_{i}", type=contact, objtype=xbody, objname=body,
-                        reftype=geom, refname=TERRAIN_GEOM, intprm=[1 | 2, 3, 1])
+                        reftype=terrain, refname="world", intprm=[1 | 2, 3, 1])
     for i, name in enumerate(_FOOT_SITES):
         spec.add_sensor(name=f"feet_pos_{i}", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=site,
                         objname=name)
@@ -155,7 +174,7 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
     for prefix, geoms in groups:
         for i, name in enumerate(geoms):
             spec.add_sensor(name=f"{prefix}{i}", type=contact, objtype=geom, objname=name,
-                            reftype=geom, refname=TERRAIN_GEOM, intprm=[1, 0, 1])
+                            reftype=terrain, refname="world", intprm=[1, 0, 1])
 
 
 def _set_pd_gains(model: mujoco.MjModel, natural_freq_hz: float) -> None:
@@ -168,14 +187,39 @@ def _set_pd_gains(model: mujoco.MjModel, natural_freq_hz: float) -> None:
         model.actuator_biasprm[i, 2] = -d
 
 
+def terrain_pair_ids(model: mujoco.MjModel) -> np.ndarray:
+    """Ids (int array) of the explicit contact pairs between a robot geom and a terrain geom (world body)."""
+    world = model.geom_bodyid[model.pair_geom1] == 0
+    return np.flatnonzero(world | (model.geom_bodyid[model.pair_geom2] == 0))
+
+
+def _kept_colliders(terrain_colliders: Sequence[str] | None) -> set[str]:
+    """Geom names of the collider groups ``terrain_colliders`` (None: all); ValueError names a bad group."""
+    if terrain_colliders is None:
+        return {g for geoms in COLLIDER_GROUPS.values() for g in geoms}
+    if isinstance(terrain_colliders, str):
+        raise ValueError(f"terrain_colliders must be a sequence of group names, got the string "
+                         f"{terrain_colliders!r}")
+    unknown = [g for g in terrain_colliders if g not in COLLIDER_GROUPS]
+    if unknown:
+        raise ValueError(f"unknown terrain collider group(s) {unknown}; choose from "
+                         f"{sorted(COLLIDER_GROUPS)}")
+    if "feet" not in terrain_colliders:
+        raise ValueError(f"terrain_colliders {tuple(terrain_colliders)!r} must include 'feet' (the robot "
+                         "stands on them)")
+    return {g for group in terrain_colliders for g in COLLIDER_GROUPS[group]}
+
+
 def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_iterations: int = 20,
-                terrain_friction: float = 1.0, pd_natural_freq_hz: float = _NATURAL_FREQ_HZ
-                ) -> mujoco.MjModel:
+                terrain_friction: float = 1.0, pd_natural_freq_hz: float = _NATURAL_FREQ_HZ,
+                terrain_colliders: Sequence[str] | None = None) -> mujoco.MjModel:
     """Compile G1 + terrain into one ``MjModel``.
 
     Args:
         grid: a ``glad_rl.envs.terrain.HeightGrid`` (added as the ``"terrain"`` hfield geom through
-            ``grid.to_mujoco``) or None for an infinite plane named ``"terrain"``.
+            ``grid.to_mujoco``), a sequence of them (a tiled terrain: hfield geoms ``"terrain"``,
+            ``"terrain_1"``, ..., each robot collider paired with every one), or None for an infinite
+            plane named ``"terrain"``.
         timestep: physics step (s). Menagerie's 0.004 s; the env runs 5 substeps per 50 Hz policy step.
         iterations: constraint-solver iterations. Menagerie ships 5 (tuned for MJX on flat ground); on
             rough terrain with many simultaneous contacts the solver hits that cap, so we use 10.
@@ -185,6 +229,10 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
             At 10 Hz the PD alone cannot hold the robot up (ankle stiffness 2 x 28.5 N m/rad is well
             below m g h ~ 230 N m/rad, so the stand is an unstable inverted pendulum: a policy must
             balance); about 30 Hz holds the nominal pose passively (measured).
+        terrain_colliders: names of the :data:`COLLIDER_GROUPS` that collide with the terrain; must include
+            ``"feet"``. None (default): all 23 Menagerie robot-floor pairs. A dropped group passes through
+            the terrain, and its contact sensors (undesired / fatal contact) stay in ``sensordata`` but
+            always read 0.
 
     Returns:
         The compiled model; its keyframe 0 (``"home"``) is Menagerie's, use :data:`STAND_QPOS` for the
@@ -196,6 +244,10 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
         raise ValueError(f"pd_natural_freq_hz must be > 0, got {pd_natural_freq_hz}")
     if iterations < 1 or ls_iterations < 1:
         raise ValueError(f"solver iterations must be >= 1, got {iterations}, {ls_iterations}")
+    kept = _kept_colliders(terrain_colliders)
+    blocks = [] if grid is None else list(grid) if isinstance(grid, Sequence) else [grid]
+    if grid is not None and not blocks:
+        raise ValueError("grid must be a HeightGrid, a non-empty sequence of them, or None")
     spec = mujoco.MjSpec.from_file(str(menagerie_g1_dir() / "scene_mjx.xml"))
     spec.option.timestep = timestep
     spec.option.iterations = iterations
@@ -204,14 +256,23 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
     floor = spec.geom("floor")
     if grid is None:
         floor.name = TERRAIN_GEOM
+        names = [TERRAIN_GEOM]
     else:
         spec.delete(floor)
-        grid.to_mujoco(spec, name=TERRAIN_GEOM)
-    for pair in spec.pairs:
-        for attr in ("geomname1", "geomname2"):
-            if getattr(pair, attr) == "floor":
-                setattr(pair, attr, TERRAIN_GEOM)
-                pair.friction[:2] = terrain_friction
+        names = [TERRAIN_GEOM if k == 0 else f"{TERRAIN_GEOM}_{k}" for k in range(len(blocks))]
+        for block, name in zip(blocks, names, strict=True):
+            block.to_mujoco(spec, name=name)
+    for pair in [p for p in spec.pairs if "floor" in (p.geomname1, p.geomname2)]:
+        robot_geom = pair.geomname2 if pair.geomname1 == "floor" else pair.geomname1
+        if robot_geom not in kept:
+            spec.delete(pair)
+            continue
+        pair.friction[:2] = terrain_friction
+        for k, name in enumerate(names):
+            target = pair if k == 0 else spec.add_pair(
+                name=f"{pair.name}_{k}", condim=pair.condim, friction=pair.friction, solref=pair.solref,
+                solreffriction=pair.solreffriction, solimp=pair.solimp, margin=pair.margin, gap=pair.gap)
+            target.geomname1, target.geomname2 = robot_geom, name
     _add_sensors(spec)
     model = spec.compile()
     _set_pd_gains(model, pd_natural_freq_hz)
