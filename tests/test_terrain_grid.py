@@ -8,14 +8,17 @@ import torch
 from glad_rl.envs.terrain import HeightGrid
 
 
-def ray_heights(grid: HeightGrid, xy: np.ndarray) -> np.ndarray:
-    """Heights where rays cast straight down hit the compiled hfield (MuJoCo C ``mj_ray``)."""
+def ray_heights(grid: HeightGrid | list[HeightGrid], xy: np.ndarray) -> np.ndarray:
+    """Heights where rays cast straight down hit the compiled hfield, or the hfields of a list of grids
+    (MuJoCo C ``mj_ray``)."""
+    grids = grid if isinstance(grid, list) else [grid]
     spec = mujoco.MjSpec()
-    grid.to_mujoco(spec)
+    for k, g in enumerate(grids):
+        g.to_mujoco(spec, name=f"terrain_{k}")
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    top = float(grid.heights.max()) + 1.0
+    top = max(float(g.heights.max()) for g in grids) + 1.0
     geomid = np.zeros(1, np.int32)
     down = np.array([0.0, 0.0, -1.0])
     out = np.empty(len(xy))
