@@ -2,6 +2,7 @@
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -126,10 +127,55 @@ def test_step_shows_in_map_where_heightgrid_has_it():
     assert torch.allclose(m[..., 2][off_step], -base[2], atol=1e-4)
 
 
-def test_stands_for_5s_with_passive_gains():
+@pytest.mark.parametrize("kw", [dict(layout_split="tiles"),
+                                dict(layout_coarse_resolution=0.1, layout_split="tiles"),
+                                dict(layout_coarse_resolution=0.1, layout_split="none")])
+def test_map_is_exact_against_the_physics_of_split_and_coarse_layouts(kw):
+    """The env's map samples what its physics model collides with (terrain geoms only, mj_ray, < 1 mm),
+    for maps centred along the edges of the hfield blocks (inside the layout; 1 cm off the edges themselves,
+    where a ray inside a block's side face is degenerate)."""
+    env = make_env(num_envs=1, seed=0, layout_types=("random_grid", "stepping_stones", "stairs_up"),
+                   layout_tile_size=4.0, num_levels=2, **kw)
+    model = env.backend.model
+    blocks = [g for g in range(model.ngeom) if model.geom_bodyid[g] == 0]
+    assert len(blocks) > 1 and all(model.geom_type[g] == mujoco.mjtGeom.mjGEOM_HFIELD for g in blocks)
+    along = (-1.0, -0.5, 0.0, 0.5, 1.0)
+    edges = {(model.geom_pos[g][0] + sx * model.hfield_size[model.geom_dataid[g]][0] + 0.013,
+              model.geom_pos[g][1] + sy * model.hfield_size[model.geom_dataid[g]][1] + 0.007)
+             for g in blocks for sx in along for sy in along if 1.0 in (abs(sx), abs(sy))}
+    x0, x1, y0, y1 = env.scene.bounds
+    inner = [(x, y, 1.0) for x, y in sorted(edges) if x0 + 1.2 < x < x1 - 1.2 and y0 + 1.2 < y < y1 - 1.2]
+    base = torch.tensor(inner, dtype=torch.float32)
+    yaw = torch.linspace(-3.0, 3.0, len(base))
+    maps = env.map(base, yaw)
+    xy = env.map.world_points(base, yaw).reshape(-1, 2).double().numpy()
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    terrain_only = np.array([1, 0, 0, 0, 0, 0], np.uint8)  # the robot's geoms are in groups 2-4
+    geomid = np.zeros(1, np.int32)
+    top = 5.0
+    ray = np.array([top - mujoco.mj_ray(model, data, np.array([x, y, top]), np.array([0.0, 0.0, -1.0]),
+                                        terrain_only, 1, -1, geomid) for x, y in xy])
+    sampled = (maps[..., 2] + 1.0).reshape(-1).double().numpy()
+    assert len(base) >= 4 and np.abs(sampled - ray).max() < 1e-3
+
+
+def test_terrain_colliders_leave_only_their_pairs_in_the_env_model():
+    legs_and_trunk = ("feet", "shins", "thighs", "hips", "pelvis", "torso", "head")
+    env = make_env(num_envs=1, terrain="flat", terrain_colliders=legs_and_trunk)
+    m = env.backend.model
+    partners = {m.geom(int(g)).name for p in g1.terrain_pair_ids(m)
+                for g in (m.pair_geom1[p], m.pair_geom2[p]) if m.geom_bodyid[g] != 0}
+    assert partners == {g for group in legs_and_trunk for g in g1.COLLIDER_GROUPS[group]}
+    assert len(g1.terrain_pair_ids(make_env(num_envs=1, terrain="flat").backend.model)) == 23
+
+
+@pytest.mark.parametrize("timestep,decimation", [(0.004, 5), (0.005, 4)])
+def test_stands_for_5s_with_passive_gains(timestep, decimation):
     # At the training gains (10 Hz) the PD cannot hold the stand (an inverted pendulum, see g1.build_model);
-    # at 30 Hz gains the nominal pose holds passively: the model itself is sound.
-    env = make_env(num_envs=2, terrain="flat", seed=0, pd_natural_freq_hz=30.0, init_joint_noise=0.0)
+    # at 30 Hz gains the nominal pose holds passively: the model itself is sound, at both substep settings.
+    env = make_env(num_envs=2, terrain="flat", seed=0, pd_natural_freq_hz=30.0, init_joint_noise=0.0,
+                   timestep=timestep, decimation=decimation)
     td = env.reset()
     for _ in range(250):  # 5 s at 50 Hz
         td["action"] = torch.zeros(2, 29)
@@ -153,6 +199,33 @@ def test_pushed_over_robot_terminates():
         if td["terminated"][0]:
             break
     assert td["terminated"][0] and fell[0] and not fell[1]
+
+
+def test_substeps_of_5ms_x4_follow_4ms_x5():
+    """mjlab's 0.005 s x 4 against our 0.004 s x 5 at the same 50 Hz, passive gains: standing 3 s, the base
+    stays within 5 mm of the other setting's; shoved sideways at 1 m/s, the robot falls the same way (base
+    within 1 cm) and terminates on the same policy step (measured: 1.5 mm standing, 3.4 mm shoved)."""
+    runs = []
+    for timestep, decimation in ((0.004, 5), (0.005, 4)):
+        env = make_env(num_envs=2, terrain="flat", seed=0, pd_natural_freq_hz=30.0, init_joint_noise=0.0,
+                       timestep=timestep, decimation=decimation)
+        td = env.reset()
+        qvel = env.backend.qvel.clone()
+        qvel[1, 1] = 1.0
+        env.backend.set_qvel(torch.tensor([False, True]), qvel)
+        base, done = [], []
+        for _ in range(150):
+            td["action"] = torch.zeros(2, 29)
+            td = env.step(td)["next"]
+            base.append(td["base_pos_w"].clone())
+            done.append(td["terminated"][:, 0].clone())
+        runs.append((torch.stack(base), torch.stack(done)))
+    (base_a, done_a), (base_b, done_b) = runs
+    assert not done_a[:, 0].any() and not done_b[:, 0].any()
+    assert (base_a[:, 0] - base_b[:, 0]).abs().max() < 5e-3
+    end = int(done_a[:, 1].nonzero()[0])
+    assert end == int(done_b[:, 1].nonzero()[0])
+    assert (base_a[:end + 1, 1] - base_b[:end + 1, 1]).abs().max() < 1e-2
 
 
 def test_contacts_and_touchdowns_while_stepping_in_place():
@@ -292,6 +365,12 @@ def test_bad_input_raises():
         make_env(terrain="moon")
     with pytest.raises(ValueError, match="config field"):
         make_env(terrain="flat", no_such_option=1)
+    with pytest.raises(ValueError, match="'strips'"):
+        make_env(layout_split="strips", **SMALL_LAYOUT)
+    with pytest.raises(ValueError, match=r"coarse_resolution 0\.07"):
+        make_env(layout_coarse_resolution=0.07, **SMALL_LAYOUT)
+    with pytest.raises(ValueError, match="'arms'"):
+        make_env(terrain="flat", terrain_colliders=("feet", "arms"))
     env = make_env(num_envs=2, terrain="flat")
     td = env.reset()
     td["action"] = torch.zeros(2, 28)

@@ -22,7 +22,13 @@ class SimConfig:
     """Physics timing. 0.004 s x 5 substeps = 0.02 s policy step (50 Hz, paper).
 
     ``timestep`` is Menagerie's G1 value; ``iterations``/``ls_iterations`` are raised from Menagerie's
-    5/8 (MJX-tuned, flat ground), which hit their cap on rough terrain, to 10/20.
+    5/8 (MJX-tuned, flat ground), which hit their cap on rough terrain, to 10/20. mjlab and unitree_rl_gym
+    run 0.005 s x 4 (same 50 Hz): 20 % fewer substeps; MuJoCo then softens the feet's 8 ms contact time
+    constant to 2 x timestep = 10 ms (docs/BENCHMARKS.md, "Physics cost of the training scene").
+
+    ``terrain_colliders``: the ``glad_rl.envs.robots.g1.COLLIDER_GROUPS`` that collide with the terrain
+    (None: all 23 pairs). A dropped group passes through the terrain and no longer counts as an undesired
+    (or, for pelvis / torso / head, fatal) contact.
     """
 
     timestep: float = 0.004
@@ -31,6 +37,7 @@ class SimConfig:
     ls_iterations: int = 20
     pd_natural_freq_hz: float = 10.0  # mjlab's G1 gains; see glad_rl.envs.robots.g1
     nthread: int | None = None  # rollout threads of the CPU backend (None: all cores)
+    terrain_colliders: tuple[str, ...] | None = None
 
     @property
     def policy_dt(self) -> float:
@@ -179,6 +186,10 @@ class EnvConfig:
     layout_types: tuple[str, ...] | None = None  # training layout: subset of the stage's terrain types
     layout_tile_size: float = 8.0  # training layout tile side (m)
     layout_resolution: float = 0.025  # training layout grid spacing (m)
+    # Grid spacing (m) of the layout tiles whose type allows it (stage 1: all but stepping stones; stage 2:
+    # stairs, gaps, obstacles), e.g. 0.1; None: every tile at layout_resolution. See TerrainLayout.
+    layout_coarse_resolution: float | None = None
+    layout_split: str = "none"  # training layout as hfields: "none" or "tiles" (one per tile; TerrainLayout)
     course_instances: int = 64  # eval: course instances side by side
     course_seed: int = 0  # eval: course seed
     check_action: bool = True  # raise on a non-finite action (one host sync per step)

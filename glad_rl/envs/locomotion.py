@@ -37,7 +37,7 @@ class G1LocomotionEnv(EnvBase):
     """Batched G1 locomotion env (``batch_size=[num_envs]``) on ``backend.device``.
 
     Args:
-        backend: a ``PhysicsBackend`` over ``glad_rl.envs.robots.g1.build_model(scene.grid)``.
+        backend: a ``PhysicsBackend`` over ``glad_rl.envs.robots.g1.build_model(scene.hfields)``.
         scene: terrain and spawn slots (:func:`glad_rl.envs.scene.make_scene`).
         cfg: :class:`~glad_rl.envs.config.EnvConfig`.
         seed: seeds the env's ``torch.Generator`` (spawns, commands, noise, randomisation).
@@ -447,8 +447,9 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
         cfg.commands.fixed_command = COURSE_COMMANDS[terrain]
     dev = torch.device(device)
     scene = make_scene(terrain, cfg, seed, dev)
-    model = g1.build_model(scene.grid, timestep=cfg.sim.timestep, iterations=cfg.sim.iterations,
-                           ls_iterations=cfg.sim.ls_iterations, pd_natural_freq_hz=cfg.sim.pd_natural_freq_hz)
+    model = g1.build_model(scene.hfields, timestep=cfg.sim.timestep, iterations=cfg.sim.iterations,
+                           ls_iterations=cfg.sim.ls_iterations, pd_natural_freq_hz=cfg.sim.pd_natural_freq_hz,
+                           terrain_colliders=cfg.sim.terrain_colliders)
     kwargs = {"nthread": cfg.sim.nthread} if backend == "cpu" else {}
     phys = make_backend(backend, model, num_envs, cfg.sim.decimation, device=dev, **kwargs)
     return G1LocomotionEnv(phys, scene, cfg, seed=seed)

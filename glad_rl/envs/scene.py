@@ -27,7 +27,9 @@ class TerrainScene:
     """Terrain plus spawn slots.
 
     Attributes:
-        grid: ``HeightGrid`` for the MuJoCo hfield, or None for a plane.
+        grid: ``HeightGrid`` the map samples, or None for a plane.
+        hfields: what the physics collides with: ``grid``, or the list of ``HeightGrid`` blocks whose union
+            it is (a split or coarse training layout), or None for a plane.
         sampler: the height lookup used by the map and terminations (``grid`` or :class:`FlatGround`).
         tile_origins: (num_levels, num_types, 2) world xy (m) of the spawn slots, on ``device``.
         num_levels, num_types, tile_size (m; inf on flat ground).
@@ -38,8 +40,9 @@ class TerrainScene:
     """
 
     def __init__(self, grid, tile_origins: np.ndarray, tile_size: float, device: torch.device,
-                 directional: np.ndarray | None = None, random_yaw: bool = True, course=None):
+                 directional: np.ndarray | None = None, random_yaw: bool = True, course=None, hfields=None):
         self.grid = grid
+        self.hfields = grid if hfields is None else hfields
         self.sampler = grid if grid is not None else FlatGround()
         self.tile_origins = torch.as_tensor(np.asarray(tile_origins), dtype=torch.float32, device=device)
         self.num_levels, self.num_types = self.tile_origins.shape[:2]
@@ -78,9 +81,10 @@ def make_scene(terrain, cfg: EnvConfig, seed: int, device: torch.device) -> Terr
         from glad_rl.envs.terrain import TerrainLayout
 
         layout = TerrainLayout(cfg.stage, seed, num_levels=cfg.num_levels, types=cfg.layout_types,
-                               tile_size=cfg.layout_tile_size, resolution=cfg.layout_resolution)
+                               tile_size=cfg.layout_tile_size, resolution=cfg.layout_resolution,
+                               coarse_resolution=cfg.layout_coarse_resolution, split=cfg.layout_split)
         return TerrainScene(layout.grid, layout.tile_origins, layout.tile_size, device,
-                            directional=layout.directional)
+                            directional=layout.directional, hfields=layout.hfields)
     if isinstance(terrain, str):
         if terrain == "flat":
             return TerrainScene(None, np.zeros((1, 1, 2)), math.inf, device)
