@@ -195,6 +195,24 @@ def best_of_passes(passes: list[list[dict]]) -> list[dict]:
     return rows
 
 
+def summary(rows: list[dict]) -> list[dict]:
+    """Per lever and motion: the layout rows' means over levels beside the plane row."""
+    out = []
+    for lever in dict.fromkeys(r["lever"] for r in rows):
+        for motion in dict.fromkeys(r["motion"] for r in rows):
+            same = [r for r in rows if r["lever"] == lever and r["motion"] == motion]
+            layout = [r for r in same if r["terrain"] == "layout"]
+            if not layout:
+                continue
+            plane = next(r for r in same if r["terrain"] == "plane")
+            mean = {k: float(np.mean([r[k] for r in layout]))
+                    for k in ("us_per_substep", "us_per_policy_step", "collision_us", "ncon")}
+            out.append({"lever": lever, "motion": motion, **mean,
+                        "plane_us_per_substep": plane["us_per_substep"],
+                        "plane_us_per_policy_step": plane["us_per_policy_step"]})
+    return out
+
+
 def terrain_fidelity(coarse: float, levels: list[int], points: int = 40000) -> list[dict]:
     """Per stage-1 type that allows ``coarse`` and level: |height difference| (m) between the tile at 0.025 m
     and the same tile (same seed) at ``coarse``, both centred on the tile, at uniform points of the tile."""
@@ -247,6 +265,13 @@ def main() -> None:
     print(f"best of {args.passes} passes\n{header}")
     for row in rows:
         print(_format(row))
+    means = summary(rows)
+    print(f"\nmeans over levels {args.levels}: layout us per substep (plane), us per policy step (plane), "
+          "collision us, contacts")
+    for m in means:
+        print(f"{m['lever']:26s} {m['motion']:6s} {m['us_per_substep']:6.1f} "
+              f"({m['plane_us_per_substep']:5.1f}) {m['us_per_policy_step']:5.0f} "
+              f"({m['plane_us_per_policy_step']:4.0f}) {m['collision_us']:5.1f} {m['ncon']:5.1f}")
     fidelity = terrain_fidelity(args.coarse, args.levels)
     print(f"\nterrain at {args.coarse} m against 0.025 m: |dh| mean (cm), share > 2 cm, share > 10 cm")
     for f in fidelity:
@@ -257,7 +282,7 @@ def main() -> None:
     out = {"date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
            "command": " ".join(["python", *sys.argv]), "commit": commit, "machine": platform.platform(),
            "processor": platform.processor(), "mujoco": mujoco.__version__, "load_avg": os.getloadavg(),
-           "rows": rows, "terrain_fidelity": fidelity}
+           "rows": rows, "summary": means, "terrain_fidelity": fidelity}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "physics_cost.json").write_text(json.dumps(out, indent=1))
     print(f"wrote {args.out / 'physics_cost.json'}")
