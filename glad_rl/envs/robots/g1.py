@@ -271,7 +271,8 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
         for k, name in enumerate(names):
             target = pair if k == 0 else spec.add_pair(
                 name=f"{pair.name}_{k}", condim=pair.condim, friction=pair.friction, solref=pair.solref,
-                solreffriction=pair.solreffriction, solimp=pair.solimp, margin=pair.margin, gap=pair.gap)
+                solreffriction=pair.solreffriction, solimp=pair.solimp, margin=pair.margin, gap=pair.gap,
+                adhesion=pair.adhesion)
             target.geomname1, target.geomname2 = robot_geom, name
     _add_sensors(spec)
     model = spec.compile()
