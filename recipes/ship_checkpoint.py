@@ -61,7 +61,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     opt = state["optimizer"]
     state["optimizer"] = {"state": {}, "param_groups": opt["param_groups"]}  # Adam moments dropped
-    state.pop("rank_states", None)
     out = Path(args.out)
     path = save_checkpoint({k: v for k, v in state.items() if k not in ("format", "version")},
                            out / f"{args.name}.pt")

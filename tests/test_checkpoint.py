@@ -37,10 +37,13 @@ def test_checkpoint_loads_with_weights_only(trained):
     assert state["format"] == "glad_rl.ppo_checkpoint" and state["encoder"] == "glad"
     assert state["iteration"] == 1 and state["stage"] == 1
     assert state["config"]["ppo"]["steps_per_env"] == 4
-    for key in ("actor", "critic", "actor_norm", "critic_norm", "optimizer", "rng"):
+    for key in ("actor", "critic", "actor_norm", "critic_norm", "optimizer", "rank_states"):
         assert state[key], key
-    assert {"torch", "minibatch", "generators"} <= set(state["rng"])
-    assert "env" in state["rng"]["generators"]
+    assert state["version"] == 2 and state["world_size"] == 1
+    (rank,) = state["rank_states"]
+    assert set(rank["rng"]) == {"torch", "minibatch"}
+    (env,) = rank["env"]  # flat ground: the base env alone, no curriculum transform
+    assert set(env["_extra_state"]) == {"generator", "levels"}
 
 
 def test_other_encoder_is_rejected(trained):
@@ -170,3 +173,97 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
     # Resuming writes into the run's own directory: allowed.
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "3"]))
     recipe.check_config(cfg)
+
+
+# ------------------------------------------------------------------------ version 1 (the old layout)
+LAYOUT = dict(layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=0.05, init_level_max=1)
+
+
+def curriculum_cfg(out, iterations=1):
+    return small_demo_config(num_envs=2, iterations=iterations, checkpoint_every=1, out=str(out),
+                             terrain=None, exact_resume=True, env_overrides=LAYOUT,
+                             ppo=PPOConfig(steps_per_env=4, epochs=1, minibatches=2))
+
+
+def v1_checkpoint(trainer) -> dict:
+    """A version-1 checkpoint of ``trainer`` now, built the way the code that wrote version 1 built it:
+    the env's and the curriculum's generators read from their private ``_gen``, the base env's levels as
+    ``curriculum_levels``, rank 0's copies at the top level."""
+    def cpu(sd):
+        return {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in sd.items()}
+
+    env = trainer.env
+    rng = {"torch": torch.get_rng_state(), "minibatch": trainer.minibatch_rng.get_state(),
+           "generators": {"env": env.base_env._gen.get_state(), "transform0": env.transform._gen.get_state()}}
+    levels = env.base_env.levels.detach().cpu().clone()
+    extra = {f"{prefix}.{k}": v for prefix, module in (("actor", trainer.actor), ("critic", trainer.critic))
+             for k, v in module.state_dict().items() if k.endswith("_extra_state")}
+    opt = trainer.optimizer.state_dict()
+    return {"format": "glad_rl.ppo_checkpoint", "version": 1, "encoder": trainer.cfg.encoder,
+            "stage": trainer.cfg.stage, "iteration": trainer.iteration,
+            "action_dim": int(env.action_spec.shape[-1]), "config": trainer.cfg.to_dict(),
+            "actor": cpu(trainer.actor.state_dict()), "critic": cpu(trainer.critic.state_dict()),
+            "actor_norm": cpu(trainer.actor_norm.state_dict()),
+            "critic_norm": cpu(trainer.critic_norm.state_dict()),
+            "optimizer": {"state": {i: cpu(s) for i, s in opt["state"].items()},
+                          "param_groups": opt["param_groups"]},
+            "curriculum_levels": levels, "rng": rng, "world_size": 1,
+            "rank_states": [{"rng": rng, "curriculum_levels": levels, "module_extra_state": extra}]}
+
+
+def assert_equal_trees(a, b, where="") -> None:
+    if torch.is_tensor(a):
+        assert torch.is_tensor(b) and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys(), (where, sorted(a), sorted(b))
+        for k in a:
+            assert_equal_trees(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            assert_equal_trees(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, where
+
+
+@pytest.mark.slow
+def test_version_1_checkpoints_resume_like_version_2(tmp_path, one_torch_thread):
+    """A checkpoint in the version-1 layout (also the pre-data-parallel one: no rank_states, every CUDA
+    device's RNG state) resumes into exactly the state its version-2 twin resumes into."""
+    from glad_rl.training.checkpoint import trainer_snapshot
+
+    first = build_trainer(curriculum_cfg(tmp_path / "run"))
+    old = {}
+    first.train(progress=False, on_iteration=lambda i, m: old.update(v1_checkpoint(first)))
+    torch.save(old, tmp_path / "v1.pt")
+    oldest = {k: v for k, v in old.items() if k not in ("rank_states", "world_size")}
+    oldest["rng"] = {**old["rng"], "torch_cuda": [torch.zeros(16, dtype=torch.uint8)]}
+    torch.save(oldest, tmp_path / "v1_one_process.pt")
+    v2 = tmp_path / "run" / "checkpoints" / "iter_000001.pt"
+    assert torch.load(v2, weights_only=True)["version"] == 2
+
+    resumed, logs = {}, {}
+    files = {"v2": v2, "v1": tmp_path / "v1.pt", "v1_one_process": tmp_path / "v1_one_process.pt"}
+    for name, path in files.items():
+        trainer = build_trainer(curriculum_cfg(tmp_path / name, iterations=2))
+        trainer.resume(str(path))
+        resumed[name] = {k: v for k, v in trainer_snapshot(trainer).items() if k != "config"}
+        trainer.train(progress=False, on_iteration=lambda i, m, n=name: logs.setdefault(
+            n, [m[k] for k in ("reward_per_step", "kl", "loss_critic", "terrain_level")]))
+    assert resumed["v2"]["iteration"] == 1
+    for name in ("v1", "v1_one_process"):
+        assert_equal_trees(resumed[name], resumed["v2"], name)
+        assert logs[name] == logs["v2"], name
+    state = load_checkpoint(tmp_path / "v1.pt")
+    assert state["version"] == 2 and "rng" not in state and "curriculum_levels" not in state
+
+
+def test_unknown_versions_and_incomplete_version_1_files_are_refused(tmp_path):
+    future = tmp_path / "future.pt"
+    torch.save({"format": "glad_rl.ppo_checkpoint", "version": 3}, future)
+    with pytest.raises(ValueError, match="has checkpoint version 3, this code reads version 1 and 2"):
+        load_checkpoint(future)
+    old = tmp_path / "old.pt"
+    torch.save({"format": "glad_rl.ppo_checkpoint", "version": 1, "encoder": "glad"}, old)
+    with pytest.raises(ValueError, match=r"not a complete glad_rl checkpoint: missing \['stage'"):
+        load_checkpoint(old)

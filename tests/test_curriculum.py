@@ -1,11 +1,16 @@
 """TerrainCurriculum: promote / demote / wrap on synthetic distances, and in a TransformedEnv."""
 
+import math
+
+import pytest
 import torch
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from glad_rl.envs import make_env
 from glad_rl.envs.transforms import TerrainCurriculum, update_levels
+
+LAYOUT = dict(layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=0.05)
 
 
 def test_promote_demote_wrap_rule():
@@ -30,9 +35,8 @@ def test_promote_demote_wrap_rule():
 
 
 def test_curriculum_in_transformed_env_moves_reset_envs():
-    env = make_env(num_envs=3, stage=1, seed=0, layout_types=("slopes",), layout_tile_size=4.0,
-                   layout_resolution=0.05, init_level_max=2)
-    tenv = TransformedEnv(env, TerrainCurriculum(seed=0))
+    env = make_env(num_envs=3, stage=1, seed=0, init_level_max=2, **LAYOUT)
+    tenv = TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=0))
     check_env_specs(tenv, seed=0)
     td = tenv.reset()
     td["action"] = torch.zeros(3, 29)
@@ -53,3 +57,36 @@ def test_curriculum_in_transformed_env_moves_reset_envs():
     spawn = env.scene.tile_origins[env.levels[:2], env.types[:2]]
     assert torch.allclose(out["base_pos_w"][:2, :2], spawn, atol=1e-5)
     assert tr.mean_level == out["terrain_level"].float().mean()
+
+
+def test_curriculum_takes_a_tiled_layout_at_construction():
+    cur = TerrainCurriculum(num_levels=10, tile_size=8.0)
+    assert cur.num_levels == 10 and cur.promote_distance == 4.0
+    for bad, match in (({"num_levels": 0, "tile_size": 8.0}, "num_levels must be an int >= 1, got 0"),
+                       ({"num_levels": 2.5, "tile_size": 8.0}, "num_levels must be an int >= 1, got 2.5"),
+                       ({"num_levels": 1, "tile_size": math.inf}, "tile_size must be a finite length > 0")):
+        with pytest.raises(ValueError, match=match):
+            TerrainCurriculum(**bad)
+
+
+def test_curriculum_and_env_state_round_trip_through_state_dict():
+    """The generators and terrain levels are carried by the objects' own state dicts (extra state)."""
+    def build(curriculum_seed):
+        env = make_env(num_envs=3, stage=1, seed=0, init_level_max=2, **LAYOUT)
+        return TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size,
+                                                     seed=curriculum_seed))
+
+    a, b = build(0), build(1)
+    a.base_env.set_seed(7)
+    a.base_env.levels = torch.tensor([1, 0, 1])
+    assert not (a.reset() == b.reset()).all()
+    b.transform.load_state_dict(a.transform.state_dict())
+    b.base_env.load_state_dict(a.base_env.state_dict())
+    assert torch.equal(b.transform.get_extra_state()["generator"], a.transform.get_extra_state()["generator"])
+    assert torch.equal(b.base_env.levels, a.base_env.levels)
+    assert (a.reset() == b.reset()).all()  # same generator state and levels: same spawns, commands, noise
+    saved = a.base_env.get_extra_state()
+    with pytest.raises(ValueError, match=r"saved terrain levels have shape \(2,\), this env has \(3,\)"):
+        b.base_env.load_state_dict({"_extra_state": {**saved, "levels": torch.zeros(2, dtype=torch.long)}})
+    with pytest.raises(ValueError, match=r"saved terrain levels must be in \[0, 10\), got \[0, 12, 0\]"):
+        b.base_env.load_state_dict({"_extra_state": {**saved, "levels": torch.tensor([0, 12, 0])}})

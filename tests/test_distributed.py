@@ -73,6 +73,12 @@ def policy_state(trainer) -> dict:
     return out
 
 
+def env_state(rank_state: dict) -> dict:
+    """The (flat-ground, untransformed) env's saved extra state: its generator and terrain levels."""
+    (layer,) = rank_state["env"]
+    return layer["_extra_state"]
+
+
 def assert_same(a: dict, b: dict, what: str) -> None:
     assert a.keys() == b.keys(), what
     for k in a:
@@ -128,7 +134,7 @@ def statistics(data: dict, rows: slice, dist: Distributed, count: float) -> dict
     lin(data["x"][rows]).pow(2).mean().backward()
     dist.average_gradients_(lin.parameters())
     out["grad"] = lin.weight.grad.clone()
-    cur = TerrainCurriculum(num_levels=10, promote_distance=4.0, seed=dist.rank)
+    cur = TerrainCurriculum(num_levels=10, tile_size=8.0, seed=dist.rank)
     cur._last = {"terrain_level": data["levels"][rows], "episode_distance": data["distance"][rows],
                  "commanded_distance": data["commanded"][rows]}
     reset = data["reset"][rows, None]
@@ -265,9 +271,9 @@ def test_two_ranks_train_to_identical_parameters(two_rank_runs):
         if torch.is_tensor(ckpt["actor"][k]):
             assert torch.equal(ckpt["actor"][k], r0["a_final"][f"actor.{k}"]), k
     # the ranks ran distinct envs: their env generators and minibatch draws differ
-    s0, s1 = (s["rng"] for s in ckpt["rank_states"])
-    assert not torch.equal(s0["generators"]["env"], s1["generators"]["env"])
-    assert not torch.equal(s0["minibatch"], s1["minibatch"])
+    s0, s1 = ckpt["rank_states"]
+    assert not torch.equal(env_state(s0)["generator"], env_state(s1)["generator"])
+    assert not torch.equal(s0["rng"]["minibatch"], s1["rng"]["minibatch"])
     # only rank 0 logs: one line per iteration, not one per rank
     assert len((tmp / "a" / "logs" / "scalars" / "reward_per_step.csv").read_text().splitlines()) == 2
 
@@ -314,7 +320,7 @@ def test_two_rank_checkpoint_resumes_on_one_rank(two_rank_runs, tmp_path):
     assert trainer.iteration == 2
     assert_same(policy_state(trainer), r0["a_final"], "weights, normalisers and lr")
     assert torch.equal(trainer.minibatch_rng.get_state(), ckpt["rank_states"][0]["rng"]["minibatch"])
-    assert torch.equal(trainer.levels_owner.levels, ckpt["rank_states"][0]["curriculum_levels"])
+    assert torch.equal(trainer.env.levels, env_state(ckpt["rank_states"][0])["levels"])
     assert trainer.train(progress=False) == "done" and trainer.iteration == 3
 
 

@@ -107,7 +107,9 @@ def test_stage_two_starts_from_stage_one_checkpoint(tmp_path):
     assert stage2.iteration == 0
     assert stage2.train(progress=False) == "done"
     ckpt = load_checkpoint(tmp_path / "s2" / "checkpoints" / "last.pt")
-    assert ckpt["stage"] == 2 and ckpt["curriculum_levels"].shape == (2,)
+    curriculum, env = ckpt["rank_states"][0]["env"]  # the curriculum layout: TransformedEnv(env, curriculum)
+    assert ckpt["stage"] == 2 and env["_extra_state"]["levels"].shape == (2,)
+    assert set(curriculum["_extra_state"]) == {"generator"}
     with pytest.raises(ValueError, match="'ame'"):
         build_trainer(tiny_cfg(tmp_path / "s2b", encoder="ame")).init_from(
             str(tmp_path / "s1" / "checkpoints" / "last.pt"))

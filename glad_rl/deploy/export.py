@@ -213,5 +213,5 @@ def load_sidecar(path: str | os.PathLike) -> dict:
         meta = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"cannot read policy sidecar {str(path)!r}: {err}") from err
-    check_format_tag(meta, SIDECAR_FORMAT, SIDECAR_VERSION, path, "policy sidecar", "sidecar")
+    check_format_tag(meta, SIDECAR_FORMAT, (SIDECAR_VERSION,), path, "policy sidecar", "sidecar")
     return meta

@@ -146,6 +146,27 @@ class G1LocomotionEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self._gen.manual_seed(0 if seed is None else int(seed))
 
+    # -- run state (torchrl's pattern: ``state_dict()`` carries it, as ``VecNorm``'s statistics) ----------
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """What a resumed run needs of the env, as host tensors: ``generator`` (the state of the generator
+        of spawns, commands, noise and randomisation) and ``levels`` (N,) int64, each env's terrain level.
+
+        Physics, commands and episode timers are not in it: a resumed run starts fresh episodes.
+        """
+        return {"generator": self._gen.get_state(), "levels": self.levels.detach().cpu().clone()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`get_extra_state`; ValueError when the levels do not fit this env."""
+        levels = state["levels"]
+        if tuple(levels.shape) != (self.num_envs,):
+            raise ValueError(f"saved terrain levels have shape {tuple(levels.shape)}, this env has "
+                             f"({self.num_envs},)")
+        if bool(((levels < 0) | (levels >= self.scene.num_levels)).any()):
+            raise ValueError(f"saved terrain levels must be in [0, {self.scene.num_levels}), got "
+                             f"{levels.tolist()}")
+        self._gen.set_state(state["generator"])
+        self.levels = levels.to(self.device, torch.long)
+
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Release the backend's resources (e.g. the CPU rollout thread pool)."""
         self.backend.close()  # idempotent; EnvBase starts with is_closed=True, so no guard on that

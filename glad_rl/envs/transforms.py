@@ -40,23 +40,30 @@ def update_levels(levels: torch.Tensor, distance: torch.Tensor, commanded: torch
 class TerrainCurriculum(Transform):
     """Moves each env's ``terrain_level`` on reset from how far it walked in the episode that ended.
 
-    It records ``episode_distance`` / ``commanded_distance`` / ``terrain_level`` of the last step, and
-    before the base env resets, writes the new ``terrain_level`` of the envs being reset into the reset
-    input (the env spawns them on that level's tile). ``mean_level`` holds the mean level over envs
-    after the last reset (for logging); :meth:`pop_move_counts` the promotions / demotions decided
-    since its last call.
+    The levels are the env's (it spawns each robot on its level's tile and reports ``terrain_level``); this
+    transform only decides their moves. It records ``episode_distance`` / ``commanded_distance`` /
+    ``terrain_level`` of the last step (torchrl's partial reset hands a transform only the reset mask),
+    and before the base env resets, writes the new ``terrain_level`` of the envs being reset into the
+    reset input. ``mean_level`` holds the mean level over envs after the last reset (for logging);
+    :meth:`pop_move_counts` the promotions / demotions decided since its last call. ``state_dict()``
+    carries its generator (extra state); the last-step record is rebuilt by the next step.
 
     Args:
-        num_levels: levels (default: the base env's ``scene.num_levels``, paper: 10).
-        promote_distance: m (default: half the base env's tile size).
+        num_levels: levels of the env's layout (``env.scene.num_levels``; paper: 10).
+        tile_size: m, the layout's tile side (``env.scene.tile_size``); an env that walked more than half
+            of it is promoted.
         seed: seeds the generator of the random level given to envs that clear the top level.
     """
 
-    def __init__(self, num_levels: int | None = None, promote_distance: float | None = None, seed: int = 0,
-                 level_key: str = "terrain_level", distance_key: str = "episode_distance",
-                 commanded_key: str = "commanded_distance"):
+    def __init__(self, num_levels: int, tile_size: float, seed: int = 0, level_key: str = "terrain_level",
+                 distance_key: str = "episode_distance", commanded_key: str = "commanded_distance"):
         super().__init__(in_keys=[], out_keys=[])
-        self.num_levels, self.promote_distance = num_levels, promote_distance
+        if isinstance(num_levels, bool) or not isinstance(num_levels, int) or num_levels < 1:
+            raise ValueError(f"num_levels must be an int >= 1, got {num_levels!r}")
+        if not 0 < tile_size < float("inf"):
+            raise ValueError(f"tile_size must be a finite length > 0 (m), got {tile_size!r}: the curriculum "
+                             "needs a tiled layout (terrain=None), not flat ground or a course")
+        self.num_levels, self.promote_distance = num_levels, tile_size / 2
         self.level_key, self.distance_key, self.commanded_key = level_key, distance_key, commanded_key
         self._gen = torch.Generator()
         self._gen.manual_seed(seed)
@@ -64,20 +71,19 @@ class TerrainCurriculum(Transform):
         self._moves: torch.Tensor | None = None  # (2,) int64: promotions, demotions since the last pop
         self.mean_level = torch.tensor(float("nan"))
 
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """``{"generator": state}``: the state of the generator of wrapped levels."""
+        return {"generator": self._gen.get_state()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        self._gen.set_state(state["generator"])
+
     def pop_move_counts(self) -> torch.Tensor:
         """``(2,)`` int64 on the levels' device: (promotions, demotions) decided since the last call, then
         zeroed. Decisions of the rule, so a demotion at level 0 and a promotion past the top count too."""
         moves = torch.zeros(2, dtype=torch.long) if self._moves is None else self._moves
         self._moves = None
         return moves
-
-    def _resolve(self) -> tuple[int, float]:
-        num_levels, promote = self.num_levels, self.promote_distance
-        if num_levels is None or promote is None:
-            scene = self.parent.base_env.scene
-            num_levels = scene.num_levels if num_levels is None else num_levels
-            promote = scene.tile_size / 2 if promote is None else promote
-        return num_levels, promote
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
         self._last = {k: next_tensordict.get(k).clone()
@@ -89,10 +95,10 @@ class TerrainCurriculum(Transform):
             return tensordict
         levels = self._last[self.level_key]
         mask = tensordict.get("_reset").reshape(levels.shape).to(torch.bool)
-        num_levels, promote = self._resolve()
         distance, commanded = self._last[self.distance_key], self._last[self.commanded_key]
-        new = update_levels(levels, distance, commanded, mask, num_levels, promote, self._gen)
-        promoted, demoted = level_moves(distance, commanded, promote)
+        new = update_levels(levels, distance, commanded, mask, self.num_levels, self.promote_distance,
+                            self._gen)
+        promoted, demoted = level_moves(distance, commanded, self.promote_distance)
         moves = torch.stack([(promoted & mask).sum(), (demoted & mask).sum()])
         self._moves = moves if self._moves is None else self._moves + moves
         tensordict.set(self.level_key, new)

@@ -42,35 +42,23 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank
     # torch.distributions (the Gaussian policy's action samples) only draws from torch's default
-    # generator; it is seeded here and its state goes into every checkpoint.
+    # generator; it is seeded here, and the trainer's checkpoints keep its state.
     torch.manual_seed(seed)
     if env is None:
         env = make_training_env(cfg, dist)
-    base = env.base_env if isinstance(env, TransformedEnv) else env
     actor, critic = make_actor_critic(
         cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
         seed=seed, device=env.device)
-    # Generator states that go into checkpoints: the env's (spawns, commands, noise) and the
-    # curriculum's (random level after the top one). Both are private attributes of their owners.
-    generators = {}
-    if isinstance(getattr(base, "_gen", None), torch.Generator):
-        generators["env"] = base._gen
     curriculum = None
     if isinstance(env, TransformedEnv):
         transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
-        for i, t in enumerate(transforms):
-            if isinstance(getattr(t, "_gen", None), torch.Generator):
-                generators[f"transform{i}"] = t._gen
-            if isinstance(t, TerrainCurriculum):
-                curriculum = t
-    levels_owner = base if hasattr(base, "levels") else None
+        curriculum = next((t for t in transforms if isinstance(t, TerrainCurriculum)), None)
     if not dist.is_main:
         logger = None
     elif logger is None:
         logger = make_logger(cfg)
-    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, levels_owner=levels_owner, logger=logger,
-                      generators=generators, curriculum=curriculum, dist=dist)
+    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, logger=logger, curriculum=curriculum, dist=dist)
 
 
 def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvBase:
@@ -90,5 +78,5 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
                    device=str(dist.device_for(cfg.device)), seed=seed, **overrides)
     if cfg.terrain is None:
-        env = TransformedEnv(env, TerrainCurriculum(seed=seed))
+        env = TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
     return env

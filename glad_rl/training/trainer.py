@@ -1,4 +1,5 @@
-"""The PPO loop: collect on the env's device, GAE, clipped-PPO epochs, adaptive lr, logs, checkpoints.
+"""The PPO loop: collect on the env's device, GAE, clipped-PPO epochs, adaptive lr, logs; checkpoints
+through :mod:`.checkpoint`.
 
 torchrl pieces: :class:`~torchrl.objectives.ClipPPOLoss` (objective, clipped value loss,
 entropy bonus), :class:`~torchrl.objectives.value.GAE` (advantages / value targets), torchrl
@@ -25,10 +26,11 @@ from glad_rl.collectors import RolloutCollector, TorchRLRollouts
 from glad_rl.modules import compile_networks, replay_gumbel_noise, set_autocast, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import (
-    iteration_checkpoint_name,
-    load_checkpoint,
-    prune_checkpoints,
-    save_checkpoint,
+    init_trainer_from,
+    last_checkpoint_path,
+    resume_trainer,
+    trainer_snapshot,
+    write_run_checkpoint,
 )
 from glad_rl.training.config import TrainConfig
 from glad_rl.training.distributed import Distributed
@@ -60,24 +62,23 @@ class PPOTrainer:
         critic: ``ValueOperator`` reading ``norm_keys["critic"][1]`` and the raw critic map.
         norm_keys: ``{"actor": (raw_key, normalised_key, dim), "critic": (...)}``: which
             observation each normaliser reads and where it writes.
-        levels_owner: optional object whose ``levels`` attribute (tensor (num_envs,) int64) holds
-            the curriculum levels (the base env); saved in / restored into checkpoints.
         logger: a torchrl logger (``log_scalar(name, value, step)``), or None.
-        generators: extra ``torch.Generator`` s whose state goes into checkpoints (the env's).
         bn_map_key: map key fed to :func:`glad_rl.modules.update_batchnorm_stats` once per
             iteration after the update (None: the actor has no BatchNorm CNN).
         curriculum: optional :class:`~glad_rl.envs.transforms.TerrainCurriculum` of ``env``; its
             promotions / demotions per iteration are logged.
+
+    Checkpoints (:mod:`.checkpoint`) hold the state dicts of the actor, critic, normalisers, optimiser
+    and ``env`` (its generators and terrain levels), the trainer's random streams and the iteration.
         dist: this process's rank in a data-parallel run (:mod:`.distributed`); default: one process.
             Every rank builds its own trainer on its own envs; rank 0's parameters are broadcast here.
     """
 
     def __init__(self, cfg: TrainConfig, env: EnvBase, actor: ProbabilisticTensorDictSequential,
-                 critic: TensorDictModuleBase, norm_keys: dict, levels_owner=None, logger=None,
-                 generators: dict[str, torch.Generator] | None = None, bn_map_key: str | None = "height_map",
-                 curriculum=None, dist: Distributed | None = None):
+                 critic: TensorDictModuleBase, norm_keys: dict, logger=None,
+                 bn_map_key: str | None = "height_map", curriculum=None, dist: Distributed | None = None):
         cfg.validate()
-        self.cfg, self.env, self.logger, self.levels_owner = cfg, env, logger, levels_owner
+        self.cfg, self.env, self.logger = cfg, env, logger
         self.curriculum = curriculum
         self.dist = Distributed() if dist is None else dist
         self.device = env.device
@@ -116,7 +117,6 @@ class PPOTrainer:
             self.collector = TorchRLRollouts(env, self.policy, p.steps_per_env)
         self.minibatch_rng = torch.Generator(device=self.device)
         self.minibatch_rng.manual_seed(cfg.seed + self.dist.rank + 1)
-        self.generators = dict(generators or {})
         self.bn_map_key = bn_map_key
         self.episodes = EpisodeTracker(env.batch_size[0], self.device)
         self.iteration = 0
@@ -257,7 +257,7 @@ class PPOTrainer:
         # (in a checkpoint write too). Ranks of a distributed run stop only between iterations, together
         # (request_stop), so need none.
         start = self.iteration
-        boundary = None if self.dist.active else self._snapshot()
+        boundary = None if self.dist.active else trainer_snapshot(self)
         try:
             while self.iteration < total:
                 metrics = self.train_iteration()
@@ -276,7 +276,7 @@ class PPOTrainer:
                 saved = self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total
                 if saved:
                     self.dist.check_replicas_equal(self._replicated())
-                snapshot = self._snapshot() if saved or boundary is not None else None
+                snapshot = trainer_snapshot(self) if saved or boundary is not None else None
                 boundary = snapshot  # before the write: an interrupt during it saves this iteration
                 if saved:
                     self.save(snapshot)
@@ -284,7 +284,7 @@ class PPOTrainer:
                         self.restart_episodes()
                 if self.dist.any(self._stop_requested):
                     if not saved:
-                        self.save(self._snapshot() if snapshot is None else snapshot)
+                        self.save(snapshot)
                     self._say(f"\ninterrupted: saved the state after iteration {self.iteration} "
                               f"to {self.last_path}")
                     bar.close()
@@ -324,129 +324,24 @@ class PPOTrainer:
         self.collector.reset()
         self.episodes.reset()
 
-    # ------------------------------------------------------------------ checkpoints
+    # ------------------------------------------------------------------ checkpoints (.checkpoint)
     @property
     def last_path(self) -> Path:
-        return self.out / "checkpoints" / "last.pt"
-
-    def _module_extra_states(self) -> dict[str, dict]:
-        """The modules' non-tensor state by ``"actor." / "critic."`` state-dict key: GLAD's Gumbel
-        generators (per device), which are per rank, not replicated."""
-        return {f"{prefix}.{k}": v for prefix, module in (("actor", self.actor), ("critic", self.critic))
-                for k, v in module.state_dict().items() if k.endswith("_extra_state")}
-
-    def _rank_state(self) -> dict:
-        """This rank's own state: RNG streams, Gumbel generators and curriculum levels (host copies)."""
-        rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state(),
-               "generators": {k: g.get_state() for k, g in self.generators.items()}}
-        if self.device.type == "cuda":
-            rng["torch_cuda"] = torch.cuda.get_rng_state(self.device)
-        levels = None if self.levels_owner is None else self.levels_owner.levels.detach().cpu().clone()
-        return {"rng": rng, "curriculum_levels": levels, "module_extra_state": self._module_extra_states()}
-
-    def _snapshot(self) -> dict:
-        """Everything a resumed run needs, cloned to host memory (plain tensors / dicts / str / ints).
-
-        Collective in a distributed run (rank 0 gathers every rank's :meth:`_rank_state`); the other
-        ranks get only ``{"iteration": ...}``, since only rank 0 writes.
-        """
-        def cpu(sd):
-            return {k: v.detach().cpu().clone() if torch.is_tensor(v) else v for k, v in sd.items()}
-
-        own = self._rank_state()
-        rank_states = self.dist.gather_objects(own)
-        if not self.dist.is_main:
-            return {"iteration": self.iteration}
-        opt = self.optimizer.state_dict()
-        opt_state = {i: cpu(s) for i, s in opt["state"].items()}
-        return {"encoder": self.cfg.encoder, "stage": self.cfg.stage, "iteration": self.iteration,
-                "action_dim": int(self.env.action_spec.shape[-1]),
-                "config": self.cfg.to_dict(), "actor": cpu(self.actor.state_dict()),
-                "critic": cpu(self.critic.state_dict()), "actor_norm": cpu(self.actor_norm.state_dict()),
-                "critic_norm": cpu(self.critic_norm.state_dict()),
-                "optimizer": {"state": opt_state, "param_groups": opt["param_groups"]},
-                "curriculum_levels": own["curriculum_levels"], "rng": own["rng"],
-                "world_size": self.dist.world_size, "rank_states": rank_states}
+        return last_checkpoint_path(self.out)
 
     def save(self, snapshot: dict | None = None) -> Path | None:
-        """Write ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` (rank 0; others: None),
-        then drop the iteration checkpoints ``cfg.keep_last`` / ``cfg.keep_every`` do not keep
-        (:func:`~glad_rl.training.checkpoint.prune_checkpoints`)."""
-        snapshot = self._snapshot() if snapshot is None else snapshot
+        """Write ``snapshot`` (default: the state now, :func:`~.checkpoint.trainer_snapshot`) as
+        ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` and prune the iteration checkpoints
+        ``cfg.keep_last`` / ``cfg.keep_every`` do not keep. Rank 0 writes; the others return None."""
+        snapshot = trainer_snapshot(self) if snapshot is None else snapshot
         if not self.dist.is_main:
             return None
-        directory = self.out / "checkpoints"
-        path = save_checkpoint(snapshot, directory / iteration_checkpoint_name(snapshot["iteration"]))
-        save_checkpoint(snapshot, self.last_path)
-        prune_checkpoints(directory, snapshot["iteration"], self.cfg.keep_last, self.cfg.keep_every)
-        return path
-
-    def load_policy_weights(self, state: dict, extra_states: dict[str, dict] | None = None) -> None:
-        """Actor, critic and normaliser weights only (``--init-from``: stage 2 from stage 1).
-
-        ``extra_states`` (see :meth:`_module_extra_states`) replace the checkpoint's (rank 0's) Gumbel
-        generator states: a rank other than 0 keeps its own stream.
-        """
-        sds = {"actor": dict(state["actor"]), "critic": dict(state["critic"])}
-        for key, value in (extra_states or {}).items():
-            prefix, k = key.split(".", 1)
-            sds[prefix][k] = value
-        self.actor.load_state_dict(sds["actor"])
-        self.critic.load_state_dict(sds["critic"])
-        self.actor_norm.load_state_dict(state["actor_norm"])
-        self.critic_norm.load_state_dict(state["critic_norm"])
-
-    def init_from(self, path: str) -> None:
-        """Start from another run's policy (fresh optimiser, iteration 0, fresh curriculum)."""
-        own = None if self.dist.is_main else self._module_extra_states()
-        self.load_policy_weights(load_checkpoint(path, encoder=self.cfg.encoder), own)
-        self.sync_replicas()
+        return write_run_checkpoint(snapshot, self.out, self.cfg.keep_last, self.cfg.keep_every)
 
     def resume(self, path: str) -> None:
-        """Continue the run saved at ``path``: weights, optimiser, lr, RNGs, curriculum, iteration.
+        """Continue the run saved at ``path`` (:func:`~.checkpoint.resume_trainer`)."""
+        resume_trainer(self, path)
 
-        Exact when the run had as many ranks as this one (one, or N under torchrun). A checkpoint of N
-        ranks resumes on M: the replicated state (weights, optimiser, lr, normalisers, iteration) is
-        always exact; ranks below min(N, M) continue their own saved RNG streams, Gumbel draws and
-        curriculum levels; ranks from N on keep the fresh ones they were built with (seed + rank,
-        initial levels); saved ranks from M on are dropped.
-        """
-        state = load_checkpoint(path, encoder=self.cfg.encoder)
-        saved = state.get("rank_states") or [{k: state[k] for k in ("rng", "curriculum_levels")}]
-        own = saved[self.dist.rank] if self.dist.rank < len(saved) else None
-        # A rank without saved state keeps its own fresh Gumbel stream rather than rank 0's.
-        extra = self._module_extra_states() if own is None else own.get("module_extra_state")
-        self.load_policy_weights(state, extra)
-        opt = state["optimizer"]
-        self.optimizer.load_state_dict({"state": opt["state"], "param_groups": opt["param_groups"]})
-        if self.dist.is_main and len(saved) != self.dist.world_size:
-            print(f"resuming a {len(saved)}-rank checkpoint on {self.dist.world_size} rank(s): weights, "
-                  "optimiser and normalisers are exact; per-rank RNG streams and curriculum levels are kept "
-                  f"for ranks < {min(len(saved), self.dist.world_size)} only", flush=True)
-        if own is not None:
-            self._load_rank_state(own, path)
-        self.iteration = int(state["iteration"])
-        self.sync_replicas()
-        self.restart_episodes()
-
-    def _load_rank_state(self, own: dict, path: str) -> None:
-        rng = own["rng"]
-        torch.set_rng_state(rng["torch"])
-        cuda_state = rng.get("torch_cuda")
-        if isinstance(cuda_state, list | tuple):  # older checkpoints: every device's state
-            if torch.cuda.is_available():
-                torch.cuda.set_rng_state_all(cuda_state)
-        elif cuda_state is not None and self.device.type == "cuda":
-            torch.cuda.set_rng_state(cuda_state, self.device)
-        self.minibatch_rng.set_state(rng["minibatch"])
-        for k, g in self.generators.items():
-            if k not in rng["generators"]:
-                raise ValueError(f"checkpoint {path!r} has no state for generator {k!r}")
-            g.set_state(rng["generators"][k])
-        levels = own["curriculum_levels"]
-        if self.levels_owner is not None and levels is not None:
-            here = tuple(self.levels_owner.levels.shape)
-            if tuple(levels.shape) != here:
-                raise ValueError(f"checkpoint {path!r} holds curriculum levels of shape "
-                                 f"{tuple(levels.shape)}, this run has {here}")
-            self.levels_owner.levels = levels.to(self.device)
+    def init_from(self, path: str) -> None:
+        """Start from another run's policy (:func:`~.checkpoint.init_trainer_from`)."""
+        init_trainer_from(self, path)
