@@ -364,6 +364,7 @@ def test_heading_controller_and_resampling():
     yaw = torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
     err = torch.remainder(cmd.heading - yaw + math.pi, 2 * math.pi) - math.pi
     assert torch.allclose(cmd.command[:, 2], (0.5 * err).clamp(-1, 1), atol=1e-5)
+    torch.testing.assert_close(td["base_yaw"], yaw)  # the heading the env reports is the body's
 
 
 def test_close_releases_the_backend():

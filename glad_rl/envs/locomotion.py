@@ -47,7 +47,8 @@ class G1LocomotionEnv(EnvBase):
     pose 29, joint velocities 29, previous action 29; ``height_map`` (N, 33, 21, 3); ``critic_proprio``
     (N, 99) = base linear velocity (base frame) 3 + the noiseless 96; ``critic_height_map`` noiseless.
     Info keys: ``("reward_terms", name)`` (N, 1) weighted per-term rewards; ``terrain_level`` (N,) int64;
-    ``base_pos_w`` (N, 3); ``foot_pos_w`` (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
+    ``base_pos_w`` (N, 3); ``base_yaw`` (N,) rad, the heading the map is aligned with; ``foot_pos_w``
+    (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
     bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3);
     ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the command asked.
     On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
@@ -128,6 +129,7 @@ class G1LocomotionEnv(EnvBase):
              "terrain_level": Bounded(0, self.scene.num_levels - 1, shape=bshape, dtype=torch.int64,
                                       device=dev),
              "base_pos_w": Unbounded((n, 3), device=dev),
+             "base_yaw": Unbounded(bshape, device=dev),
              "foot_pos_w": Unbounded((n, 2, 3), device=dev),
              "foot_contact": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
              "touchdown": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
@@ -433,7 +435,7 @@ class G1LocomotionEnv(EnvBase):
             "reward_terms": terms,
             # Copies: on the warp backend these would be views of simulator memory, changing under a
             # caller who keeps the tensordict.
-            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(),
+            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(), "base_yaw": s["yaw"],
             "foot_pos_w": s["foot_pos_w"].clone(),
             "foot_contact": s["contact"], "touchdown": touchdown,
             "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,

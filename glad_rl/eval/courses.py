@@ -28,7 +28,6 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
-from glad_rl.envs.rotations import yaw_from_quat
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics
 from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.eval.tables import CourseRun
@@ -144,11 +143,6 @@ def _finish_x(env: EnvBase) -> torch.Tensor:
     return finish[env.types]
 
 
-def _base_yaw(env: EnvBase) -> torch.Tensor:
-    """(num_envs,) base heading (rad) from the backend's free-joint quaternion (``qpos[:, 3:7]``, wxyz)."""
-    return yaw_from_quat(env.backend.qpos[:, 3:7])
-
-
 def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_limit_s: float,
                hole_fraction: float = 0.0, map_key: str = "height_map", with_attention: bool = True,
                progress: Callable[[int], None] | None = None) -> CourseRun:
@@ -186,7 +180,7 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             td = policy.module(td)
         if probe is not None and (td.get("touchdown").any(-1) & active).any():
-            _record(recorded, probe, td, env, active)
+            _record(recorded, probe, td, active)
         td_step, td = env.step_and_maybe_reset(td)
         _judge(td_step.get("next"), finish_x, active, success, cause)
         if progress is not None:
@@ -202,13 +196,13 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
                      metrics if probe is not None else {})
 
 
-def _record(recorded: dict[str, list[torch.Tensor]], probe: AttentionProbe, td: TensorDictBase, env: EnvBase,
+def _record(recorded: dict[str, list[torch.Tensor]], probe: AttentionProbe, td: TensorDictBase,
             active: torch.Tensor) -> None:
     """Append the metrics of this step's touchdowns (robots on their first attempt) to ``recorded``."""
     attention, height_map = probe(td)
     if "local_weights" not in attention:  # no local branch (GLAD w/o local attention)
         return
-    foot_b = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), _base_yaw(env))
+    foot_b = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), td.get("base_yaw"))
     cell_xy = probe.encoder.cnn.cell_points(height_map)[..., :2]
     for m, v in touchdown_metrics(attention, cell_xy, td.get("touchdown"), foot_b, active).items():
         recorded[m].append(v)

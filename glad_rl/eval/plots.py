@@ -125,7 +125,6 @@ def collect_panels(module, probe, env, titles: list[str], steps: int, robots: li
     """
     from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-    from glad_rl.envs.rotations import yaw_from_quat
     from glad_rl.eval.courses import foothold_base_xy
 
     if steps < 0:
@@ -142,8 +141,7 @@ def collect_panels(module, probe, env, titles: list[str], steps: int, robots: li
         module(td)
     attention, height_map = probe(td)
     cell_xy = probe.encoder.cnn.cell_points(height_map)[..., :2]
-    yaw = yaw_from_quat(env.backend.qpos[:, 3:7])
-    feet = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), yaw)
+    feet = foothold_base_xy(td.get("foot_pos_w"), td.get("base_pos_w"), td.get("base_yaw"))
     suffix = f"\n{label}" if label else ""
     return [panel_from_attention(titles[i] + suffix, height_map[i], cell_xy[i],
                                  {k: v[i] for k, v in attention.items()}, feet[i]) for i in robots]
