@@ -21,7 +21,8 @@ import argparse
 import sys
 
 from glad_rl.cli import quiet_warp
-from glad_rl.eval.courses import COURSE_VX, COURSES, EvalConfig, default_time_limit, evaluate
+from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
+from glad_rl.eval.courses import EvalConfig, default_time_limit, evaluate
 from glad_rl.eval.policy import load_eval_policies
 from glad_rl.eval.tables import write_tables
 from glad_rl.training.checkpoint import load_checkpoint
@@ -33,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--label", nargs="*", default=None, help="table row names, one per checkpoint")
     p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
     p.add_argument("--device", default="cpu")
-    p.add_argument("--courses", default=",".join(COURSES), help="comma-separated subset of a,b,c,d")
+    p.add_argument("--courses", default=",".join(COURSE_NAMES), help="comma-separated subset of a,b,c,d")
     p.add_argument("--seeds", type=int, default=5, help="number of evaluation seeds (paper: 5)")
     p.add_argument("--seed-base", type=int, default=0, help="first seed; seeds are seed_base .. +seeds-1")
     p.add_argument("--instances", type=int, default=64, help="course instances per seed (paper: 64)")
@@ -86,7 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
         limit = cfg.time_limit_s or default_time_limit(course)
         return make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage, terrain=course,
                         device=args.device, seed=seed, course_seed=seed, course_instances=args.instances,
-                        episode_length_s=limit + 1.0, fixed_command=(COURSE_VX[course], 0.0, 0.0))
+                        episode_length_s=limit + 1.0)  # the env commands COURSE_VX[course] forward
 
     runs = evaluate(policies, course_env, cfg)
     meta = {"argv": sys.argv if argv is None else ["recipes/eval_glad.py", *argv],

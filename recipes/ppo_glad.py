@@ -31,17 +31,10 @@ from pathlib import Path
 
 from glad_rl.cli import OneLineErrorParser, fail, parse_bool, plural, quiet_warp
 from glad_rl.collectors import COLLECTORS
-from glad_rl.envs.config import ENV_PRESETS
-from glad_rl.training.config import (
-    BACKEND_NAMES,
-    COURSE_NAMES,
-    ENCODER_NAMES,
-    LOGGER_NAMES,
-    ConfigError,
-    PPOConfig,
-    TrainConfig,
-    small_demo_config,
-)
+from glad_rl.envs.backends import BACKEND_NAMES
+from glad_rl.envs.config import COURSE_NAMES, ENV_PRESETS
+from glad_rl.modules import ENCODER_NAMES
+from glad_rl.training.config import LOGGER_NAMES, ConfigError, PPOConfig, TrainConfig, small_demo_config
 
 # Flags that may differ from the checkpoint's config when resuming (they do not change the numbers).
 RESUME_OVERRIDES = ("iterations", "out", "checkpoint_every", "keep_last", "keep_every", "logger")

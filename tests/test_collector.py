@@ -5,15 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from glad_rl.collectors import RolloutCollector, make_torchrl_collector
+from glad_rl.collectors import RolloutCollector, TorchRLRollouts, make_collector, make_torchrl_collector
 from glad_rl.envs import make_env
 from glad_rl.modules import make_actor_critic
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 N, T = 2, 5
-
-
 
 
 def make(seed=0, encoder="glad"):
@@ -65,6 +63,16 @@ def test_bad_arguments():
     env, actor = make()
     with pytest.raises(ValueError, match="steps_per_env"):
         RolloutCollector(env, actor, 0)
+    with pytest.raises(ValueError, match=r"unknown collector 'fast'; choose one of \('torchrl', 'lean'\)"):
+        make_collector("fast", env, actor, T)
+
+
+def test_make_collector_picks_by_name_and_only_the_lean_one_drops_keys():
+    env, actor = make()
+    drop = [("next", "height_map")]
+    lean = make_collector("lean", env, actor, T, exclude_keys=drop)
+    assert isinstance(lean, RolloutCollector) and lean.exclude_keys == drop
+    assert isinstance(make_collector("torchrl", env, actor, T, exclude_keys=drop), TorchRLRollouts)
 
 
 @pytest.fixture

@@ -176,6 +176,12 @@ def test_changing_k_at_inference():
         enc.k = k
         out, att = enc(hmap, proprio, return_attention=True)
         assert out.shape == (3, 128) and att["local_indices"].shape == (3, k)
+        assert enc.top_k == k
+
+
+def test_top_k_is_set_only_where_features_are_selected():
+    tops = {name: _encoder(name).top_k for name in ENCODERS}
+    assert tops == {"ame": None, "ame_gc": None, "glad": 32, "glad_no_global": 32, "glad_no_local": None}
 
 
 @pytest.mark.parametrize("k", [0, -1, 188])

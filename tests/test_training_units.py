@@ -12,7 +12,7 @@ import torch
 from tensordict import TensorDict
 
 from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
-from glad_rl.training.config import COURSE_NAMES, ENCODER_NAMES, ConfigError
+from glad_rl.training.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -110,13 +110,6 @@ def test_recipe_flags_build_typed_config(load_script):
         recipe.parse_args(["--encoder", "transformer"])
 
 
-def test_config_name_copies_match_their_owners():
-    from glad_rl.envs.scene import COURSE_COMMANDS
-    from glad_rl.modules import ENCODERS
-
-    assert ENCODER_NAMES == tuple(sorted(ENCODERS)) and COURSE_NAMES == tuple(sorted(COURSE_COMMANDS))
-
-
 def test_config_error_spells_fields_either_way():
     cfg = TrainConfig(num_envs=2, ppo=PPOConfig(steps_per_env=3, minibatches=7))
     with pytest.raises(ConfigError) as err:
@@ -158,14 +151,16 @@ def test_recipe_refuses_bad_flags_in_one_line_before_building(load_script, tmp_p
 
 
 def test_recipe_help_is_fast_and_shows_every_default(load_script):
-    """--help imports no torch (it took 8.5 s when it did) and shows each flag's demo / paper default."""
+    """--help imports neither torch nor mujoco (it took 8.5 s when it did) and shows each flag's demo /
+    paper default."""
     recipe = load_script("recipes/ppo_glad.py")
     code = ("import runpy, sys\nsys.argv = ['ppo_glad.py', '--help']\ntry:\n"
             f"    runpy.run_path({str(ROOT / 'recipes' / 'ppo_glad.py')!r}, run_name='__main__')\n"
-            "except SystemExit:\n    pass\nprint('torch imported:', 'torch' in sys.modules)\n")
+            "except SystemExit:\n    pass\n"
+            "print('imported:', [m for m in ('torch', 'mujoco') if m in sys.modules])\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**os.environ, "COLUMNS": "250"}).stdout
-    assert out.rstrip().endswith("torch imported: False"), out[-300:]
+    assert out.rstrip().endswith("imported: []"), out[-300:]
     text = " ".join(out.split())
     assert "robots (per rank with --distributed) (demo 4, --paper-scale 4096)" in text
     assert "test course a-d (demo flat, --paper-scale curriculum)" in text

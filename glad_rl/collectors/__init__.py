@@ -2,9 +2,10 @@
 
 import importlib
 
+#: Collector names (``PPOConfig.collector``, ``--collector``): torchrl's ``Collector``, or the lean loop.
 COLLECTORS = ("torchrl", "lean")
 
-__all__ = ["COLLECTORS", "RolloutCollector", "TorchRLRollouts", "make_torchrl_collector"]
+__all__ = ["COLLECTORS", "RolloutCollector", "TorchRLRollouts", "make_collector", "make_torchrl_collector"]
 
 
 def __getattr__(name: str):

@@ -24,6 +24,8 @@ from torchrl.collectors import Collector
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from glad_rl.collectors import COLLECTORS
+
 
 class RolloutCollector:
     """Collects ``steps_per_env`` policy steps of every env into a ``(num_envs, steps_per_env)`` TensorDict.
@@ -101,3 +103,14 @@ def make_torchrl_collector(env: EnvBase, policy: TensorDictModuleBase, steps_per
                      exploration_type=ExplorationType.RANDOM,
                      # The policy is feed-forward: it needs no InitTracker or other policy transforms.
                      auto_register_policy_transforms=False)
+
+
+def make_collector(name: str, env: EnvBase, policy: TensorDictModuleBase, steps_per_env: int,
+                   exclude_keys: Sequence[NestedKey] = ()) -> RolloutCollector | TorchRLRollouts:
+    """The collector called ``name`` (one of :data:`COLLECTORS`): ``"torchrl"`` is :class:`TorchRLRollouts`
+    (which stores every key), ``"lean"`` a :class:`RolloutCollector` that does not store ``exclude_keys``."""
+    if name not in COLLECTORS:
+        raise ValueError(f"unknown collector {name!r}; choose one of {COLLECTORS}")
+    if name == "lean":
+        return RolloutCollector(env, policy, steps_per_env, exclude_keys=exclude_keys)
+    return TorchRLRollouts(env, policy, steps_per_env)

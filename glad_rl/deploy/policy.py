@@ -16,17 +16,12 @@ from torch import nn
 from glad_rl.envs.config import EnvConfig, make_config
 from glad_rl.envs.observations import PROPRIO_DIM
 from glad_rl.envs.robots import g1
-from glad_rl.modules import GLADEncoder, TerrainEncoder
+from glad_rl.modules import TerrainEncoder
 from glad_rl.training.checkpoint import load_checkpoint
 from glad_rl.training.normalizer import RunningObsNorm
 from glad_rl.training.policy import load_policy
 
-__all__ = ["DeployPolicy", "load_deploy_policy", "encoder_top_k", "checkpoint_env_config"]
-
-
-def encoder_top_k(encoder: TerrainEncoder) -> int | None:
-    """K of a GLAD-family encoder with the local (top-K) branch; None for encoders without top-K."""
-    return encoder.k if isinstance(encoder, GLADEncoder) and encoder.local_branch else None
+__all__ = ["DeployPolicy", "load_deploy_policy", "checkpoint_env_config"]
 
 
 class DeployPolicy(nn.Module):
@@ -65,7 +60,8 @@ class DeployPolicy(nn.Module):
 
     @property
     def k(self) -> int | None:
-        return encoder_top_k(self.encoder)
+        """The encoder's top-K (:attr:`TerrainEncoder.top_k`), None for encoders without top-K."""
+        return self.encoder.top_k
 
     def forward(self, proprio: torch.Tensor, height_map: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         stats = self.obs_stats

@@ -14,7 +14,14 @@ from dataclasses import dataclass, field
 
 __all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
            "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "REWARD_PARAMS", "POSTURE_STD_WALKING",
-           "make_config"]
+           "COURSE_LENGTH", "COURSE_NAMES", "COURSE_VX", "make_config"]
+
+#: The four test courses (paper, "Unseen Terrain Performance") by name, with the forward speed (m/s) the
+#: env commands on each in eval mode: 1.0 on a and b, 0.8 on c and d.
+COURSE_VX = {"a": 1.0, "b": 1.0, "c": 0.8, "d": 0.8}
+COURSE_NAMES = tuple(COURSE_VX)
+#: m between a course's start and finish line (paper: "each forming a 10 m course").
+COURSE_LENGTH = 10.0
 
 
 @dataclass

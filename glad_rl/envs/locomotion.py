@@ -17,19 +17,18 @@ from torchrl.envs import EnvBase
 
 from glad_rl.envs.backends import check_backend_name, make_backend
 from glad_rl.envs.commands import VelocityCommand
-from glad_rl.envs.config import EnvConfig, make_config
+from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
-from glad_rl.envs.observations import PROPRIO_DIM, actor_proprio, gravity_in_base
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
 from glad_rl.envs.rewards import RewardInputs, compute_reward_terms, posture_std_walking
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
-from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
+from glad_rl.envs.scene import TerrainScene, make_scene
 from glad_rl.envs.threads import single_threaded_torch
 
-__all__ = ["G1LocomotionEnv", "make_env", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM"]
+__all__ = ["G1LocomotionEnv", "make_env"]
 
-CRITIC_PROPRIO_DIM = PROPRIO_DIM + 3  # + base linear velocity = 99
 _SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
 
 
@@ -455,7 +454,7 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
         stage: 1 (perfect perception) or 2 (noise and randomisation on); selects the training layout.
         terrain: None = the stage's curriculum ``TerrainLayout``; ``"flat"``; a test-course name
             ``"a".."d"`` (eval mode: robots over ``course_instances`` instances facing +x, fixed command
-            ``COURSE_COMMANDS[name]`` unless ``fixed_command`` is given); or a ``HeightGrid``.
+            ``(COURSE_VX[name], 0, 0)`` unless ``fixed_command`` is given); or a ``HeightGrid``.
         device: torch device of the state and every tensor the env returns.
         seed: seeds the layout / courses' generation and the env's generator.
         **config_overrides: any field of :class:`~glad_rl.envs.config.EnvConfig` or its sections by name,
@@ -465,8 +464,8 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
     cfg = make_config(stage, **config_overrides)
-    if isinstance(terrain, str) and terrain in COURSE_COMMANDS and cfg.commands.fixed_command is None:
-        cfg.commands.fixed_command = COURSE_COMMANDS[terrain]
+    if isinstance(terrain, str) and terrain in COURSE_NAMES and cfg.commands.fixed_command is None:
+        cfg.commands.fixed_command = (COURSE_VX[terrain], 0.0, 0.0)
     dev = torch.device(device)
     scene = make_scene(terrain, cfg, seed, dev)
     model = g1.build_model(scene.grid, timestep=cfg.sim.timestep, iterations=cfg.sim.iterations,

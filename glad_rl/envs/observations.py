@@ -11,7 +11,7 @@ import torch
 from glad_rl.envs.robots.g1 import NUM_JOINTS
 from glad_rl.envs.rotations import quat_rotate_inverse
 
-__all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "gravity_in_base", "actor_proprio"]
+__all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM", "gravity_in_base", "actor_proprio"]
 
 #: The actor's proprio vector, in order: (name, size, unit). Joints in ``g1.JOINT_NAMES`` order.
 PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
@@ -23,6 +23,8 @@ PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
     ("prev_action", NUM_JOINTS, "previous action, policy units, clipped as executed"),
 )
 PROPRIO_DIM = sum(size for _, size, _ in PROPRIO_LAYOUT)  # 96
+#: The critic's: the base linear velocity (m/s, base frame) 3, then the actor's vector without noise.
+CRITIC_PROPRIO_DIM = 3 + PROPRIO_DIM  # 99
 
 
 def gravity_in_base(quat_wxyz: torch.Tensor) -> torch.Tensor:

@@ -8,12 +8,9 @@ import math
 import numpy as np
 import torch
 
-from glad_rl.envs.config import EnvConfig
+from glad_rl.envs.config import COURSE_NAMES, EnvConfig
 
-__all__ = ["FlatGround", "TerrainScene", "make_scene", "COURSE_COMMANDS"]
-
-#: Eval-mode default forward command per test course (vx m/s, vy, yaw rate): 1.0 on a/b, 0.8 on c/d.
-COURSE_COMMANDS = {"a": (1.0, 0.0, 0.0), "b": (1.0, 0.0, 0.0), "c": (0.8, 0.0, 0.0), "d": (0.8, 0.0, 0.0)}
+__all__ = ["FlatGround", "TerrainScene", "make_scene"]
 
 
 class FlatGround:
@@ -84,16 +81,16 @@ def make_scene(terrain, cfg: EnvConfig, seed: int, device: torch.device) -> Terr
     if isinstance(terrain, str):
         if terrain == "flat":
             return TerrainScene(None, np.zeros((1, 1, 2)), math.inf, device)
-        if terrain in COURSE_COMMANDS:
+        if terrain in COURSE_NAMES:
             from glad_rl.envs.terrain import make_test_courses
 
             course = make_test_courses(terrain, cfg.course_seed, n_instances=cfg.course_instances)
             return TerrainScene(course.grid, course.spawn_xy[None], math.inf, device, random_yaw=False,
                                 course=course)
         raise ValueError(f"unknown terrain {terrain!r}; choose None, 'flat', one of "
-                         f"{sorted(COURSE_COMMANDS)} or a HeightGrid")
+                         f"{list(COURSE_NAMES)} or a HeightGrid")
     if hasattr(terrain, "sample") and hasattr(terrain, "to_mujoco") and hasattr(terrain, "extent"):
         x0, x1, y0, y1 = terrain.extent
         return TerrainScene(terrain, np.array([[[(x0 + x1) / 2, (y0 + y1) / 2]]]), math.inf, device)
-    raise ValueError(f"unknown terrain {terrain!r}; choose None, 'flat', one of {sorted(COURSE_COMMANDS)} "
+    raise ValueError(f"unknown terrain {terrain!r}; choose None, 'flat', one of {list(COURSE_NAMES)} "
                      f"or a HeightGrid")

@@ -28,16 +28,12 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 from tqdm.auto import tqdm
 
+from glad_rl.envs.config import COURSE_LENGTH, COURSE_NAMES, COURSE_VX
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics
 from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.eval.tables import CourseRun
 from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
 
-COURSES = ("a", "b", "c", "d")
-#: Commanded forward speed per course, m/s (paper, "Unseen Terrain Performance").
-COURSE_VX = {"a": 1.0, "b": 1.0, "c": 0.8, "d": 0.8}
-#: Course length between start and finish line, m (paper: "each forming a 10 m course").
-COURSE_LENGTH_M = 10.0
 #: Time limit = this factor x the time the course takes at the commanded speed (our choice).
 TIME_LIMIT_FACTOR = 2.0
 #: Failure causes, in the order a robot's first failure is attributed.
@@ -47,8 +43,8 @@ FAILURE_CAUSES = ("nan_reset", "fell", "undesired_contact", "terminated", "trunc
 def default_time_limit(course: str) -> float:
     """Seconds allowed on ``course``: 2 x 10 m / commanded vx (20 s on a/b, 25 s on c/d)."""
     if course not in COURSE_VX:
-        raise ValueError(f"unknown test course {course!r}; choose from {COURSES}")
-    return TIME_LIMIT_FACTOR * COURSE_LENGTH_M / COURSE_VX[course]
+        raise ValueError(f"unknown test course {course!r}; choose from {COURSE_NAMES}")
+    return TIME_LIMIT_FACTOR * COURSE_LENGTH / COURSE_VX[course]
 
 
 @dataclass
@@ -71,7 +67,7 @@ class EvalPolicy:
 class EvalConfig:
     """What to run: courses, seeds and the per-run settings."""
 
-    courses: tuple[str, ...] = COURSES
+    courses: tuple[str, ...] = COURSE_NAMES
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # paper: five evaluation seeds
     time_limit_s: float | None = None  # None: default_time_limit(course)
     hole_fraction: float = 0.0  # fraction of map cells knocked out, then filled (robustness)
@@ -81,7 +77,7 @@ class EvalConfig:
     def validate(self) -> None:
         bad = [c for c in self.courses if c not in COURSE_VX]
         if bad or not self.courses:
-            raise ValueError(f"unknown test course(s) {bad or self.courses!r}; choose from {COURSES}")
+            raise ValueError(f"unknown test course(s) {bad or self.courses!r}; choose from {COURSE_NAMES}")
         if not self.seeds:
             raise ValueError("need at least one evaluation seed")
         if self.time_limit_s is not None and not self.time_limit_s > 0:

@@ -9,14 +9,8 @@ import torch
 
 from glad_rl.eval.courses import EvalPolicy
 from glad_rl.eval.recorder import AttentionProbe
-from glad_rl.modules import GLADEncoder
 from glad_rl.training.checkpoint import load_checkpoint
 from glad_rl.training.policy import load_policy
-
-
-def has_top_k(encoder) -> bool:
-    """Whether K means something for ``encoder``: a GLAD-family encoder with its local branch."""
-    return isinstance(encoder, GLADEncoder) and encoder.local_branch
 
 
 def load_eval_policies(paths: Sequence[str | os.PathLike], device: str | torch.device = "cpu",
@@ -40,7 +34,7 @@ def load_eval_policies(paths: Sequence[str | os.PathLike], device: str | torch.d
         name = labels[i] if labels is not None else load_checkpoint(path)["encoder"]
         module = load_policy(path, device=device)
         probe = AttentionProbe(module)
-        if not has_top_k(probe.encoder):
+        if probe.encoder.top_k is None:
             out.append(EvalPolicy(name, module, probe))
             continue
         for j, k in enumerate(ks or [probe.encoder.k]):

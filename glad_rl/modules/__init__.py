@@ -1,46 +1,42 @@
-"""Terrain encoders (GLAD, AME, AME-GC and the GLAD ablations) and the PPO actor-critic graph."""
+"""Terrain encoders (GLAD, AME, AME-GC and the GLAD ablations) and the PPO actor-critic graph.
 
-from glad_rl.modules.actor_critic import (
-    MLP_HIDDEN,
-    CriticNet,
-    compile_networks,
-    make_actor_critic,
-    terrain_encoder_module,
-    update_batchnorm_stats,
-)
-from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
-from glad_rl.modules.encoders import (
-    ENCODERS,
-    AMEEncoder,
-    AMEGCEncoder,
-    GLADEncoder,
-    TerrainEncoder,
-    make_encoder,
-    replay_gumbel_noise,
-    set_autocast,
-)
-from glad_rl.modules.feature_cnn import FeatureCNN
-from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
+Names load on first use (PEP 562), so that :data:`ENCODER_VARIANTS` / :data:`ENCODER_NAMES` (the choices
+a recipe's ``--help`` lists) import without torch.
+"""
 
-__all__ = [
-    "AMEEncoder",
-    "AMEGCEncoder",
-    "CriticNet",
-    "ENCODERS",
-    "FeatureCNN",
-    "GLADEncoder",
-    "MLP_HIDDEN",
-    "OneQueryAttention",
-    "TerrainEncoder",
-    "compile_networks",
-    "fill_map_holes",
-    "inject_map_holes",
-    "make_actor_critic",
-    "make_encoder",
-    "replay_gumbel_noise",
-    "sample_gumbel",
-    "set_autocast",
-    "straight_through_topk",
-    "terrain_encoder_module",
-    "update_batchnorm_stats",
-]
+import importlib
+
+#: Terrain encoder name -> (class of :mod:`glad_rl.modules.encoders`, its keyword arguments): the
+#: paper's GLAD, its two ablations, AME and AME-GC. :data:`ENCODERS` holds the constructors.
+ENCODER_VARIANTS = {
+    "ame": ("AMEEncoder", {}),
+    "ame_gc": ("AMEGCEncoder", {}),
+    "glad": ("GLADEncoder", {}),
+    "glad_no_global": ("GLADEncoder", {"global_branch": False}),
+    "glad_no_local": ("GLADEncoder", {"local_branch": False}),
+}
+ENCODER_NAMES = tuple(ENCODER_VARIANTS)
+
+_WHERE = {
+    "MLP_HIDDEN": "actor_critic", "CriticNet": "actor_critic", "compile_networks": "actor_critic",
+    "make_actor_critic": "actor_critic", "terrain_encoder_module": "actor_critic",
+    "update_batchnorm_stats": "actor_critic",
+    "OneQueryAttention": "attention", "sample_gumbel": "attention", "straight_through_topk": "attention",
+    "ENCODERS": "encoders", "AMEEncoder": "encoders", "AMEGCEncoder": "encoders", "GLADEncoder": "encoders",
+    "TerrainEncoder": "encoders", "make_encoder": "encoders", "replay_gumbel_noise": "encoders",
+    "set_autocast": "encoders",
+    "FeatureCNN": "feature_cnn",
+    "fill_map_holes": "map_holes", "inject_map_holes": "map_holes",
+}
+
+__all__ = sorted([*_WHERE, "ENCODER_NAMES", "ENCODER_VARIANTS"])
+
+
+def __getattr__(name: str):
+    if name not in _WHERE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

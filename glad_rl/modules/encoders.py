@@ -17,6 +17,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from glad_rl.modules import ENCODER_VARIANTS
 from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
 from glad_rl.modules.feature_cnn import FeatureCNN
 from glad_rl.modules.validation import check_proprio
@@ -60,6 +61,12 @@ class TerrainEncoder(nn.Module):
     @property
     def num_features(self) -> int:
         return self.cnn.num_features
+
+    @property
+    def top_k(self) -> int | None:
+        """K of the encoder's top-K feature selection (settable at inference), or None when it attends to
+        every feature."""
+        return None
 
     def with_proprio_dim(self, proprio_dim: int, gumbel: bool | None = None) -> TerrainEncoder:
         """A twin that shares every terrain module (CNN, scores, query, attention) but owns a fresh
@@ -181,6 +188,10 @@ class GLADEncoder(TerrainEncoder):
         if not 1 <= value <= self.num_features:
             raise ValueError(f"K={value} must satisfy 1 <= K <= N={self.num_features}")
         self._k = int(value)
+
+    @property
+    def top_k(self) -> int | None:
+        return self.k if self.local_branch else None
 
     def forward(
         self,
@@ -400,14 +411,14 @@ def replay_gumbel_noise(*modules: nn.Module):
             enc.replay_noise = previous[key]
 
 
-ENCODERS = {
-    "glad": GLADEncoder,
-    "ame": AMEEncoder,
-    "ame_gc": AMEGCEncoder,
-    "glad_no_global": functools.partial(GLADEncoder, global_branch=False),
-    "glad_no_local": functools.partial(GLADEncoder, local_branch=False),
-}
-"""Encoder name -> constructor ``(proprio_dim, **kwargs) -> TerrainEncoder``."""
+def _constructor(cls_name: str, kwargs: dict):
+    cls = {c.__name__: c for c in (GLADEncoder, AMEEncoder, AMEGCEncoder)}[cls_name]
+    return functools.partial(cls, **kwargs) if kwargs else cls
+
+
+ENCODERS = {name: _constructor(*variant) for name, variant in ENCODER_VARIANTS.items()}
+"""Encoder name -> constructor ``(proprio_dim, **kwargs) -> TerrainEncoder``, built from
+:data:`glad_rl.modules.ENCODER_VARIANTS`."""
 
 
 def make_encoder(name: str, proprio_dim: int, **kwargs) -> TerrainEncoder:

@@ -8,13 +8,14 @@ import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
-from glad_rl.training.config import TrainConfig
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
+from glad_rl.training.config import LOGGER_NAMES, TrainConfig
 from glad_rl.training.distributed import Distributed
 from glad_rl.training.trainer import PPOTrainer
 
 # Where the normalisers write; the actor / critic read these instead of the raw observations.
-NORM_KEYS = {"actor": ("proprio", "proprio_normalized", 96),
-             "critic": ("critic_proprio", "critic_proprio_normalized", 99)}
+NORM_KEYS = {"actor": ("proprio", "proprio_normalized", PROPRIO_DIM),
+             "critic": ("critic_proprio", "critic_proprio_normalized", CRITIC_PROPRIO_DIM)}
 
 
 def make_logger(cfg: TrainConfig) -> Logger:
@@ -23,7 +24,7 @@ def make_logger(cfg: TrainConfig) -> Logger:
         return CSVLogger(exp_name="logs", log_dir=str(Path(cfg.out)))
     if cfg.logger == "tensorboard":
         return TensorboardLogger(exp_name="tb", log_dir=str(Path(cfg.out)))
-    raise ValueError(f"unknown logger {cfg.logger!r}; choose csv or tensorboard")
+    raise ValueError(f"unknown logger {cfg.logger!r}; choose one of {LOGGER_NAMES}")
 
 
 def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None,

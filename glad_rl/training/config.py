@@ -12,14 +12,14 @@ import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+# Each name list has one owner, and each owner imports without torch (so does this module, which the
+# recipe's --help reads).
 from glad_rl.collectors import COLLECTORS
+from glad_rl.envs.backends import BACKEND_NAMES
+from glad_rl.envs.config import COURSE_NAMES
+from glad_rl.modules import ENCODER_NAMES
 
-BACKEND_NAMES = ("cpu", "warp")
 LOGGER_NAMES = ("csv", "tensorboard")
-# Copies of glad_rl.modules.ENCODERS' keys and glad_rl.envs.scene.COURSE_COMMANDS' keys (a test holds
-# them equal), so that this module, and the recipe's --help, load without torch.
-ENCODER_NAMES = ("ame", "ame_gc", "glad", "glad_no_global", "glad_no_local")
-COURSE_NAMES = ("a", "b", "c", "d")
 
 
 class ConfigError(ValueError):

@@ -22,7 +22,7 @@ from torchrl.envs import EnvBase
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from glad_rl.collectors import RolloutCollector, TorchRLRollouts
+from glad_rl.collectors import make_collector
 from glad_rl.modules import compile_networks, replay_gumbel_noise, set_autocast, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import (
@@ -107,14 +107,12 @@ class PPOTrainer:
         params = list({id(q): q for q in [*actor.parameters(), *critic.parameters()]}.values())
         self.optimizer = torch.optim.Adam(params, lr=p.lr)
         self.lr_schedule = AdaptiveKLSchedule(self.optimizer, p.desired_kl, p.lr_min, p.lr_max)
-        # GAE needs the next step's critic inputs only: drop the next step's actor observations.
+        # GAE needs the next step's critic inputs only: the lean collector drops the next step's actor
+        # observations.
         obs_keys = env.observation_spec.keys(True)
         actor_obs = [k for k in [a_raw, *actor.in_keys] if k in obs_keys and k not in critic.in_keys]
-        if p.collector == "lean":
-            self.collector = RolloutCollector(env, self.policy, p.steps_per_env,
-                                              exclude_keys=[("next", k) for k in dict.fromkeys(actor_obs)])
-        else:
-            self.collector = TorchRLRollouts(env, self.policy, p.steps_per_env)
+        self.collector = make_collector(p.collector, env, self.policy, p.steps_per_env,
+                                        exclude_keys=[("next", k) for k in dict.fromkeys(actor_obs)])
         self.minibatch_rng = torch.Generator(device=self.device)
         self.minibatch_rng.manual_seed(cfg.seed + self.dist.rank + 1)
         self.bn_map_key = bn_map_key

@@ -1,26 +1,33 @@
-"""Physics backends behind one protocol: ``"cpu"`` (MuJoCo C, threaded) and ``"warp"`` (MuJoCo-Warp)."""
+"""Physics backends behind one protocol: ``"cpu"`` (MuJoCo C, threaded) and ``"warp"`` (MuJoCo-Warp).
+
+The backend classes and the protocol load on first use (PEP 562): :data:`BACKENDS` and its names import
+without torch or mujoco (a recipe's ``--help`` lists them), and warp loads only for the warp backend.
+"""
 
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-import mujoco
-import torch
+if TYPE_CHECKING:
+    import mujoco
+    import torch
 
-from glad_rl.envs.backends.base import PhysicsBackend
+    from glad_rl.envs.backends.base import PhysicsBackend
 
+#: Backend name -> (module, class).
 BACKENDS = {"cpu": ("glad_rl.envs.backends.mjcpu", "MujocoCpuBackend"),
             "warp": ("glad_rl.envs.backends.mjwarp", "MujocoWarpBackend")}
+BACKEND_NAMES = tuple(BACKENDS)
+_LAZY = {cls: module for module, cls in BACKENDS.values()} | {"PhysicsBackend": "glad_rl.envs.backends.base"}
 
-__all__ = ["BACKENDS", "PhysicsBackend", "MujocoCpuBackend", "MujocoWarpBackend", "check_backend_name",
-           "make_backend"]
+__all__ = ["BACKENDS", "BACKEND_NAMES", "PhysicsBackend", "MujocoCpuBackend", "MujocoWarpBackend",
+           "check_backend_name", "make_backend"]
 
 
 def __getattr__(name: str):
-    # Lazy, so importing the package does not import warp (slow) unless the warp backend is used.
-    for module, cls in BACKENDS.values():
-        if name == cls:
-            return getattr(importlib.import_module(module), cls)
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -18,12 +18,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from glad_rl.envs.config import COURSE_LENGTH, COURSE_NAMES
 from glad_rl.envs.terrain.canvas import Canvas
 from glad_rl.envs.terrain.generators import MAX_RESOLUTION_STONES, PIT_DEPTH
 from glad_rl.envs.terrain.grid import HeightGrid
 
-COURSE_NAMES = ("a", "b", "c", "d")
-COURSE_LENGTH = 10.0  # m, paper: "each forming a 10 m course"
 STONE_SIDE = 0.20  # m, paper: "20 cm x 20 cm top surfaces"
 LANE_WIDTH = 2.5  # m along y per instance (ours)
 START_PLATFORM = 2.0  # m of flat ground before start_x (ours)
