@@ -23,7 +23,7 @@ import sys
 from glad_rl.cli import quiet_warp
 from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
 from glad_rl.eval.courses import EvalConfig, default_time_limit, evaluate
-from glad_rl.eval.policy import load_eval_policies
+from glad_rl.eval.eval_policies import load_eval_policies
 from glad_rl.eval.tables import write_tables
 from glad_rl.training.checkpoint import load_checkpoint
 

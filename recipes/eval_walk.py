@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     from glad_rl.envs import make_env
     from glad_rl.eval.walk import WalkCheckConfig, walk_check, walk_markdown, write_walk_results
     from glad_rl.training.checkpoint import load_checkpoint
-    from glad_rl.training.policy import load_policy
+    from glad_rl.training.trained_policy import load_policy
 
     cfg = WalkCheckConfig(commands=args.commands, num_robots=args.robots, duration_s=args.duration,
                           settle_s=args.settle, terrain=args.terrain, level=args.level, seed=args.seed)

@@ -17,8 +17,8 @@ import torch
 from tensordict import TensorDict
 
 from glad_rl.cli import quiet_warp
+from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.plots import collect_panels, plot_attention
-from glad_rl.eval.recorder import AttentionProbe
 
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
 COURSE_TITLES = {"a": "course a: stones, double -> single row", "b": "course b: single row, offsets",
@@ -58,7 +58,7 @@ def load_module(args):
     """(policy module, probe, label) from the checkpoint or a fresh encoder."""
     if args.checkpoint:
         from glad_rl.training.checkpoint import load_checkpoint
-        from glad_rl.training.policy import load_policy
+        from glad_rl.training.trained_policy import load_policy
 
         module = load_policy(args.checkpoint, device=args.device)
         label = load_checkpoint(args.checkpoint)["encoder"]

@@ -26,9 +26,9 @@ import matplotlib.image  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
-from glad_rl.envs.view import render_rollout  # noqa: E402
+from glad_rl.envs.render import render_rollout  # noqa: E402
 from glad_rl.training.checkpoint import load_checkpoint  # noqa: E402
-from glad_rl.training.policy import load_policy  # noqa: E402
+from glad_rl.training.trained_policy import load_policy  # noqa: E402
 
 
 def write_video(frames: list[Path], path: Path, fps: float) -> None:

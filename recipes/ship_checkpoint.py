@@ -3,7 +3,7 @@
     python recipes/ship_checkpoint.py --checkpoint RUN/checkpoints/last.pt --run RUN --name glad_s1_flat \\
         --card "NVIDIA H100 80GB HBM3" --command "python recipes/ppo_glad.py ..." --walk runs/walk/walk.json
 
-Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.policy.load_policy``,
+Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.load_policy``,
 ``recipes/eval_glad.py``, ``recipes/export_policy.py`` and ``--init-from``; no optimiser moments, so a
 ``--resume`` of it restarts Adam's) and ``checkpoints/<name>.json``: commit, command(s), iterations,
 env steps, training wall time (the run's logged ``iteration_time_s``), card, and the quality-check

@@ -8,7 +8,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from glad_rl.envs import make_env
-from glad_rl.envs.transforms import TerrainCurriculum, update_levels
+from glad_rl.envs.curriculum import TerrainCurriculum, update_levels
 
 LAYOUT = dict(layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=0.05)
 

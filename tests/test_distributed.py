@@ -20,7 +20,7 @@ import torch.multiprocessing as mp
 from tensordict import TensorDict
 from torch import nn
 
-from glad_rl.envs.transforms import TerrainCurriculum
+from glad_rl.envs.curriculum import TerrainCurriculum
 from glad_rl.modules import update_batchnorm_stats
 from glad_rl.modules.feature_cnn import FeatureCNN
 from glad_rl.training import (

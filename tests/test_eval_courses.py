@@ -100,7 +100,7 @@ def test_limp_robot_never_succeeds(course_env):
 
 
 def test_same_seed_same_run_and_touchdown_metrics(checkpoint, course_env):
-    from glad_rl.eval.policy import load_eval_policies
+    from glad_rl.eval.eval_policies import load_eval_policies
 
     policy, = load_eval_policies([checkpoint])
     first = run_course(policy, course_env, "a", seed=5, time_limit_s=1.5)

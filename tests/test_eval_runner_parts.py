@@ -5,6 +5,7 @@ import torch
 from tensordict import TensorDict
 
 from glad_rl.eval.attention_metrics import attention_metrics
+from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.courses import (
     FAILURE_CAUSES,
     EvalConfig,
@@ -13,7 +14,6 @@ from glad_rl.eval.courses import (
     foothold_base_xy,
     touchdown_metrics,
 )
-from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.modules import make_actor_critic
 
 

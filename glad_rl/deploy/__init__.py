@@ -7,6 +7,7 @@
   deployment: readings in, PD targets out, no env).
 """
 
+from glad_rl.deploy.deploy_policy import DeployPolicy, checkpoint_env_config, load_deploy_policy
 from glad_rl.deploy.export import (
     INPUT_NAMES,
     OUTPUT_NAMES,
@@ -19,7 +20,6 @@ from glad_rl.deploy.export import (
     sidecar_path,
     verify_onnx,
 )
-from glad_rl.deploy.policy import DeployPolicy, checkpoint_env_config, load_deploy_policy
 from glad_rl.deploy.rehearsal import RehearsalResult, rehearse
 from glad_rl.deploy.runner import PolicyRunner, RobotState, RunnerStep
 

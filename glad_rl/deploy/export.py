@@ -1,6 +1,6 @@
 """Checkpoint -> ``policy.onnx`` + ``policy.json`` sidecar, checked against PyTorch with onnxruntime.
 
-The ONNX graph is :class:`~glad_rl.deploy.policy.DeployPolicy` (normaliser folded in, encoder in eval
+The ONNX graph is :class:`~glad_rl.deploy.deploy_policy.DeployPolicy` (normaliser folded in, encoder in eval
 mode, mean action), exported by ``torch.onnx.export`` (dynamo exporter) with a dynamic batch axis and
 every weight inside the one file. The sidecar holds what a robot stack needs around it: the input
 layout, joint order, default pose, action scale and clip, PD gains, control rate, map geometry and the
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from glad_rl.deploy.policy import DeployPolicy, checkpoint_env_config, load_deploy_policy
+from glad_rl.deploy.deploy_policy import DeployPolicy, checkpoint_env_config, load_deploy_policy
 from glad_rl.envs.config import EnvConfig, MapConfig
 from glad_rl.envs.elevation_map import map_grid_xy_b
 from glad_rl.envs.observations import PROPRIO_DIM, PROPRIO_LAYOUT

@@ -1,11 +1,14 @@
 """Evaluation: success on the test courses, attention–foothold metrics, attention pictures.
 
-Checkpoint loading (:mod:`glad_rl.eval.policy`) and pictures (:mod:`glad_rl.eval.plots`) are imported
-from their modules, so importing this package pulls in neither the training stack nor matplotlib.
+:func:`load_eval_policies` loads on first use (PEP 562) and the pictures (:mod:`glad_rl.eval.plots`) are
+imported from their module, so importing this package pulls in neither the training stack nor matplotlib.
 """
+
+import importlib
 
 from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics, mean_std
+from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.courses import (
     EvalConfig,
     EvalPolicy,
@@ -15,5 +18,12 @@ from glad_rl.eval.courses import (
 )
 from glad_rl.eval.tables import CourseRun, write_tables
 
-__all__ = ["COURSE_NAMES", "COURSE_VX", "CourseRun", "EvalConfig", "EvalPolicy", "METRIC_NAMES",
-           "attention_metrics", "default_time_limit", "evaluate", "mean_std", "run_course", "write_tables"]
+__all__ = ["AttentionProbe", "COURSE_NAMES", "COURSE_VX", "CourseRun", "EvalConfig", "EvalPolicy",
+           "METRIC_NAMES", "attention_metrics", "default_time_limit", "evaluate", "load_eval_policies",
+           "mean_std", "run_course", "write_tables"]
+
+
+def __getattr__(name: str):
+    if name == "load_eval_policies":
+        return importlib.import_module(f"{__name__}.eval_policies").load_eval_policies
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

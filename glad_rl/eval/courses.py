@@ -30,7 +30,7 @@ from tqdm.auto import tqdm
 
 from glad_rl.envs.config import COURSE_LENGTH, COURSE_NAMES, COURSE_VX
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics
-from glad_rl.eval.recorder import AttentionProbe
+from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.tables import CourseRun
 from glad_rl.modules.map_holes import fill_map_holes, inject_map_holes
 

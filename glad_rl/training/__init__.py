@@ -14,7 +14,7 @@ _WHERE = {
     "TrainConfig": "config", "small_demo_config": "config",
     "Distributed": "distributed", "init_distributed": "distributed",
     "RunningObsNorm": "normalizer",
-    "load_policy": "policy",
+    "load_policy": "trained_policy",
     "NonFiniteError": "trainer", "PPOTrainer": "trainer",
 }
 

@@ -36,7 +36,7 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     ``cfg.num_envs`` envs on its own device, and starts from rank 0's parameters; only rank 0 makes
     a logger (``logger`` is ignored on the others).
     """
-    from glad_rl.envs.transforms import TerrainCurriculum
+    from glad_rl.envs.curriculum import TerrainCurriculum
     from glad_rl.modules import make_actor_critic
 
     cfg.validate()
@@ -69,7 +69,7 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     own terrain layout draw, spawns, commands and curriculum draws.
     """
     from glad_rl.envs import make_env
-    from glad_rl.envs.transforms import TerrainCurriculum
+    from glad_rl.envs.curriculum import TerrainCurriculum
 
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank

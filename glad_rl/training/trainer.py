@@ -65,7 +65,7 @@ class PPOTrainer:
         logger: a torchrl logger (``log_scalar(name, value, step)``), or None.
         bn_map_key: map key fed to :func:`glad_rl.modules.update_batchnorm_stats` once per
             iteration after the update (None: the actor has no BatchNorm CNN).
-        curriculum: optional :class:`~glad_rl.envs.transforms.TerrainCurriculum` of ``env``; its
+        curriculum: optional :class:`~glad_rl.envs.curriculum.TerrainCurriculum` of ``env``; its
             promotions / demotions per iteration are logged.
 
     Checkpoints (:mod:`.checkpoint`) hold the state dicts of the actor, critic, normalisers, optimiser

@@ -1,4 +1,4 @@
-"""torchrl Transforms of the G1 env: the ten-level terrain curriculum (paper "Training Details")."""
+"""The ten-level terrain curriculum as a torchrl Transform (paper, "Training Details")."""
 
 from __future__ import annotations
 

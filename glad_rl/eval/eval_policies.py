@@ -7,10 +7,10 @@ from collections.abc import Sequence
 
 import torch
 
+from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.courses import EvalPolicy
-from glad_rl.eval.recorder import AttentionProbe
 from glad_rl.training.checkpoint import load_checkpoint
-from glad_rl.training.policy import load_policy
+from glad_rl.training.trained_policy import load_policy
 
 
 def load_eval_policies(paths: Sequence[str | os.PathLike], device: str | torch.device = "cpu",
@@ -18,8 +18,8 @@ def load_eval_policies(paths: Sequence[str | os.PathLike], device: str | torch.d
                        labels: Sequence[str] | None = None) -> list[EvalPolicy]:
     """One :class:`EvalPolicy` per checkpoint, and per K of ``ks`` for GLAD-family checkpoints.
 
-    Loading goes through the training package (:func:`glad_rl.training.policy.load_policy`: actor plus
-    frozen normaliser, eval mode). K is changed at inference only (paper, Table II: one policy trained
+    Loading goes through the training package (:func:`glad_rl.training.load_policy`: actor plus frozen
+    normaliser, eval mode). K is changed at inference only (paper, Table II: one policy trained
     with K=32, K varied at inference); encoders without top-K selection (AME, AME-GC, GLAD w/o local
     attention) get one entry whatever ``ks`` says. Labels default to the checkpoint's encoder name,
     with ``" (K=k)"`` appended for top-K encoders.

@@ -19,7 +19,7 @@ from glad_rl.envs.robots import g1
 from glad_rl.modules import TerrainEncoder
 from glad_rl.training.checkpoint import load_checkpoint
 from glad_rl.training.normalizer import RunningObsNorm
-from glad_rl.training.policy import load_policy
+from glad_rl.training.trained_policy import load_policy
 
 __all__ = ["DeployPolicy", "load_deploy_policy", "checkpoint_env_config"]
 

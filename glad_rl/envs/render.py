@@ -1,6 +1,6 @@
 """Render a short rollout of env 0 (random actions or a policy) to PNG frames, MuJoCo offscreen.
 
-``MUJOCO_GL=egl python -m glad_rl.envs.view --out frames/ --terrain flat --steps 100``
+``MUJOCO_GL=egl python -m glad_rl.envs.render --out frames/ --terrain flat --steps 100``
 
 MuJoCo picks its GL platform when it is first imported, so ``MUJOCO_GL`` must be set in the shell.
 Headless machines need an offscreen GL: EGL (GPU or Mesa's libEGL) or OSMesa (``MUJOCO_GL=osmesa``,
@@ -29,7 +29,7 @@ def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int
     """Step one robot and write every ``every``-th frame; return the paths.
 
     Actions come from ``policy`` (a TensorDict module writing ``"action"``, e.g.
-    ``glad_rl.training.policy.load_policy(ckpt)``) when given, else from N(0, action_std).
+    ``glad_rl.training.trained_policy.load_policy(ckpt)``) when given, else from N(0, action_std).
     """
     if steps < 1 or every < 1:
         raise ValueError(f"steps and every must be >= 1, got {steps}, {every}")
@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> None:
     a = p.parse_args(argv)
     if "MUJOCO_GL" not in os.environ:
         raise SystemExit("set MUJOCO_GL (egl or osmesa on a headless machine, glfw with a display) before "
-                         "running, e.g. MUJOCO_GL=egl python -m glad_rl.envs.view --out frames/")
+                         "running, e.g. MUJOCO_GL=egl python -m glad_rl.envs.render --out frames/")
     terrain = None if a.terrain == "layout" else a.terrain
     paths = render_rollout(a.out, terrain, a.stage, a.steps, a.seed, a.action_std, a.every, a.width, a.height)
     print(f"wrote {len(paths)} frames to {a.out}")
