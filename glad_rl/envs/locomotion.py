@@ -52,6 +52,11 @@ class G1LocomotionEnv(EnvBase):
     ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the command asked.
     On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
     level of the envs being reset.
+
+    Each operation is two methods. ``_step`` (torchrl's step hook), ``_reset_masked`` (behind torchrl's
+    ``_reset`` and the fused :meth:`step_and_maybe_reset`) and ``_respawn`` make the random draws and the
+    physics calls; ``_step_math``, ``_reset_math`` and ``_respawn_math`` are the tensor math between
+    them, with no generator and no host read, so ``cfg.compile_math`` compiles each into one graph.
     """
 
     def __init__(self, backend, scene: TerrainScene, cfg: EnvConfig, seed: int = 0):
@@ -78,15 +83,14 @@ class G1LocomotionEnv(EnvBase):
             posture_std_walking(g1.JOINT_NAMES, cfg.rewards.posture_std_walking), **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
-        # The tensor math of a step, a reset and a respawn (everything between the random draws and the
-        # physics calls), each optionally fused into one graph by torch.compile (``cfg.compile_math``).
-        # The graph's own kernel takes ~20 us at 16 envs; the rest of a call is per-input bookkeeping, of
-        # which the input size/stride asserts (~0.5 us per input, ~40 inputs) are dropped: shapes are fixed.
-        compiled = ((lambda f: torch.compile(f, dynamic=False, options={"size_asserts": False}))
-                    if cfg.compile_math else (lambda f: f))
-        self._step_fn = compiled(self._step_math)
-        self._reset_fn = compiled(self._reset_math)
-        self._spawn_fn = compiled(self._spawn_math)
+        if cfg.compile_math:
+            # Each *_math method becomes one fused graph. The graph's own kernel takes ~20 us at 16 envs;
+            # the rest of a call is per-input bookkeeping, of which the input size/stride asserts (~0.5 us
+            # per input, ~40 inputs) are dropped: shapes are fixed.
+            options = {"size_asserts": False}
+            self._step_math = torch.compile(self._step_math, dynamic=False, options=options)
+            self._reset_math = torch.compile(self._reset_math, dynamic=False, options=options)
+            self._respawn_math = torch.compile(self._respawn_math, dynamic=False, options=options)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
@@ -221,11 +225,11 @@ class G1LocomotionEnv(EnvBase):
         gen = self._gen
         draws = (self.scene.draw_spawn(self.num_envs, gen),
                  torch.rand(self.num_envs, g1.NUM_JOINTS, device=self.device, generator=gen))
-        qpos, qvel = self._spawn_fn(mask, *draws)
+        qpos, qvel = self._respawn_math(mask, *draws)
         self.backend.set_state(mask, qpos, qvel)
 
-    def _spawn_math(self, mask: torch.Tensor, spawn_draws, joint_draws: torch.Tensor
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _respawn_math(self, mask: torch.Tensor, spawn_draws, joint_draws: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
         """Spawn states (qpos (N, nq), qvel (N, nv)) from the draws (:meth:`TerrainScene.draw_spawn`, U(0, 1)
         joint offsets (N, 29)); records the masked envs' spawn xy and lane headings."""
         xy, yaw = self.scene.spawn(self.levels, self.types, spawn_draws)
@@ -257,7 +261,7 @@ class G1LocomotionEnv(EnvBase):
         with single_threaded_torch(self.device):
             if tensordict.device != self.device:
                 tensordict = tensordict.to(self.device)
-            tensordict.set("next", self._step_proc_data(self._step_envs(tensordict, respawn_diverged=False)))
+            tensordict.set("next", self._step_proc_data(self._step(tensordict, respawn_diverged=False)))
             root = self._step_mdp(tensordict)
             done = tensordict.get(("next", "done")).reshape(self.num_envs)
             if self.branch_free_reset or bool(done.any()):
@@ -266,28 +270,27 @@ class G1LocomotionEnv(EnvBase):
             return tensordict, root
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        """torchrl's reset hook: a (partial) reset from torchrl's input, its ``"_reset"`` mask and optional
+        ``terrain_level``."""
         with single_threaded_torch(self.device):
-            return self._reset_envs(tensordict)
-
-    def _reset_envs(self, tensordict: TensorDictBase | None) -> TensorDictBase:
-        """A (partial) reset from torchrl's input: its ``"_reset"`` mask and optional ``terrain_level``."""
-        n, dev = self.num_envs, self.device
-        mask = torch.ones(n, dtype=torch.bool, device=dev)
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(n).to(torch.bool)
-        if tensordict is not None and "terrain_level" in tensordict.keys():
-            new = tensordict.get("terrain_level").reshape(n).to(torch.long)
-            if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
-                raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got {new.tolist()}")
-            self.levels = torch.where(mask, new, self.levels)
-        return self._reset_masked(mask)
+            n, dev = self.num_envs, self.device
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict.get("_reset").reshape(n).to(torch.bool)
+            if tensordict is not None and "terrain_level" in tensordict.keys():
+                new = tensordict.get("terrain_level").reshape(n).to(torch.long)
+                if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
+                    raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got "
+                                     f"{new.tolist()}")
+                self.levels = torch.where(mask, new, self.levels)
+            return self._reset_masked(mask)
 
     def _reset_masked(self, mask: torch.Tensor) -> TensorDict:
         """Reset the ``mask`` (N,) envs (randomisation, respawn, episode state); outputs of every env."""
         self.randomizer.reset(mask, self._gen)
         self._respawn(mask)
         draws = {"resample": self.commands.draw(self._gen), **self._draws(push=False)}
-        out = self._reset_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask, draws)
+        out = self._reset_math(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask, draws)
         return self._as_tensordict(out)
 
     def _reset_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, mask: torch.Tensor,
@@ -313,35 +316,33 @@ class G1LocomotionEnv(EnvBase):
         return out
 
     # -- step --------------------------------------------------------------------------------------------
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _step(self, tensordict: TensorDictBase, respawn_diverged: bool = True) -> TensorDictBase:
+        """torchrl's step hook: one policy step. ``respawn_diverged``: restart diverged worlds at once (a
+        host read on the GPU); False when a reset of the done envs follows anyway
+        (:meth:`step_and_maybe_reset`)."""
         with single_threaded_torch(self.device):
-            return self._step_envs(tensordict, respawn_diverged=True)
+            n, cfg = self.num_envs, self.cfg
+            action = tensordict.get("action")
+            if tuple(action.shape) != (n, g1.NUM_JOINTS):
+                raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
+            if cfg.check_action and not bool(torch.isfinite(action).all()):
+                raise ValueError("action contains NaN or inf values")
+            action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
+            target = self._stand_q + action * self._action_scale
+            self.backend.step(target)
 
-    def _step_envs(self, tensordict: TensorDictBase, respawn_diverged: bool) -> TensorDictBase:
-        """One policy step. ``respawn_diverged``: restart diverged worlds at once (a host read on the GPU);
-        False when a reset of the done envs follows anyway (:meth:`step_and_maybe_reset`)."""
-        n, cfg = self.num_envs, self.cfg
-        action = tensordict.get("action")
-        if tuple(action.shape) != (n, g1.NUM_JOINTS):
-            raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
-        if cfg.check_action and not bool(torch.isfinite(action).all()):
-            raise ValueError("action contains NaN or inf values")
-        action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
-        target = self._stand_q + action * self._action_scale
-        self.backend.step(target)
-
-        b = self.backend
-        draws = self._draws(push=True)
-        diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
-        out = self._step_fn(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
-        # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
-        # follows. A host sync on GPU, but only once the step's math has been launched.
-        if respawn_diverged:
-            bad = out["nan_reset"][:, 0]
-            if bool(bad.any()):
-                self._respawn(bad)
-        self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
-        return self._as_tensordict(out)
+            b = self.backend
+            draws = self._draws(push=True)
+            diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
+            out = self._step_math(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
+            # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
+            # follows. A host sync on GPU, but only once the step's math has been launched.
+            if respawn_diverged:
+                bad = out["nan_reset"][:, 0]
+                if bool(bad.any()):
+                    self._respawn(bad)
+            self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
+            return self._as_tensordict(out)
 
     def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor,
                    diverged: torch.Tensor | None, action: torch.Tensor, target: torch.Tensor,
