@@ -254,7 +254,7 @@ def test_fused_step_and_maybe_reset_equals_torchrls(stage, branch_free):
                              else EnvBase.step_and_maybe_reset(env, roots[i]))
             steps.append(out)
         resets += int(steps[0]["next", "done"].sum())
-        envs[1]._gen.set_state(envs[0]._gen.get_state())
+        envs[1].load_state_dict(envs[0].state_dict())  # the generator (and the levels, all 0 here)
         assert (steps[0] == steps[1]).all(), "step outputs differ"
         assert set(roots[0].keys(True, True)) == set(roots[1].keys(True, True))
         assert (roots[0] == roots[1]).all(), "reset roots differ"
