@@ -4,14 +4,9 @@
 torch-free :mod:`glad_rl.envs.config` (presets a recipe's ``--help`` lists) imports without torch.
 """
 
-import importlib
+from glad_rl._lazy import lazy_exports
 
 _WHERE = {"G1LocomotionEnv": "locomotion", "make_env": "locomotion", "TerrainCurriculum": "curriculum"}
 
 __all__ = sorted(_WHERE)
-
-
-def __getattr__(name: str):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

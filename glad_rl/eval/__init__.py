@@ -4,8 +4,7 @@
 imported from their module, so importing this package pulls in neither the training stack nor matplotlib.
 """
 
-import importlib
-
+from glad_rl._lazy import lazy_exports
 from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
 from glad_rl.eval.attention_metrics import METRIC_NAMES, attention_metrics, mean_std
 from glad_rl.eval.attention_probe import AttentionProbe
@@ -21,9 +20,4 @@ from glad_rl.eval.tables import CourseRun, write_tables
 __all__ = ["AttentionProbe", "COURSE_NAMES", "COURSE_VX", "CourseRun", "EvalConfig", "EvalPolicy",
            "METRIC_NAMES", "attention_metrics", "default_time_limit", "evaluate", "load_eval_policies",
            "mean_std", "run_course", "write_tables"]
-
-
-def __getattr__(name: str):
-    if name == "load_eval_policies":
-        return importlib.import_module(f"{__name__}.eval_policies").load_eval_policies
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__getattr__, __dir__ = lazy_exports(__name__, {"load_eval_policies": "eval_policies"})

@@ -4,7 +4,7 @@ Names load on first use (PEP 562), so that :data:`ENCODER_VARIANTS` / :data:`ENC
 a recipe's ``--help`` lists) import without torch.
 """
 
-import importlib
+from glad_rl._lazy import lazy_exports
 
 #: Terrain encoder name -> (class of :mod:`glad_rl.modules.encoders`, its keyword arguments): the
 #: paper's GLAD, its two ablations, AME and AME-GC. :data:`ENCODERS` holds the constructors.
@@ -30,13 +30,4 @@ _WHERE = {
 }
 
 __all__ = sorted([*_WHERE, "ENCODER_NAMES", "ENCODER_VARIANTS"])
-
-
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

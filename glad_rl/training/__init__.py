@@ -4,7 +4,7 @@ Names load on first use (PEP 562), so that :mod:`glad_rl.training.config`, all t
 reads, imports without torch.
 """
 
-import importlib
+from glad_rl._lazy import lazy_exports
 
 _WHERE = {
     "AdaptiveKLSchedule": "adaptive_lr", "gaussian_kl": "adaptive_lr",
@@ -19,13 +19,4 @@ _WHERE = {
 }
 
 __all__ = sorted(_WHERE)
-
-
-def __getattr__(name: str):
-    if name not in _WHERE:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-
-
-def __dir__() -> list[str]:
-    return __all__
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)

@@ -6,8 +6,9 @@ without torch or mujoco (a recipe's ``--help`` lists them), and warp loads only 
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from glad_rl._lazy import lazy_exports
 
 if TYPE_CHECKING:
     import mujoco
@@ -15,20 +16,13 @@ if TYPE_CHECKING:
 
     from glad_rl.envs.backends.base import PhysicsBackend
 
-#: Backend name -> (module, class).
-BACKENDS = {"cpu": ("glad_rl.envs.backends.mjcpu", "MujocoCpuBackend"),
-            "warp": ("glad_rl.envs.backends.mjwarp", "MujocoWarpBackend")}
+#: Backend name -> (module of this package, class).
+BACKENDS = {"cpu": ("mjcpu", "MujocoCpuBackend"), "warp": ("mjwarp", "MujocoWarpBackend")}
 BACKEND_NAMES = tuple(BACKENDS)
-_LAZY = {cls: module for module, cls in BACKENDS.values()} | {"PhysicsBackend": "glad_rl.envs.backends.base"}
+_WHERE = {cls: module for module, cls in BACKENDS.values()} | {"PhysicsBackend": "base"}
 
-__all__ = ["BACKENDS", "BACKEND_NAMES", "PhysicsBackend", "MujocoCpuBackend", "MujocoWarpBackend",
-           "check_backend_name", "make_backend"]
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__all__ = ["BACKENDS", "BACKEND_NAMES", "check_backend_name", "make_backend", *_WHERE]
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
 
 
 def check_backend_name(name: str) -> None:
@@ -41,5 +35,4 @@ def make_backend(name: str, model: mujoco.MjModel, num_envs: int, substeps: int,
                  device: str | torch.device = "cpu", **kwargs) -> PhysicsBackend:
     """Build the backend called ``name`` (one of :data:`BACKENDS`) over ``num_envs`` copies of ``model``."""
     check_backend_name(name)
-    module, cls = BACKENDS[name]
-    return getattr(importlib.import_module(module), cls)(model, num_envs, substeps, device=device, **kwargs)
+    return __getattr__(BACKENDS[name][1])(model, num_envs, substeps, device=device, **kwargs)
