@@ -220,9 +220,9 @@ def check_config(cfg: TrainConfig) -> None:
         cfg.validate()
     except ConfigError as err:
         raise ValueError(err.spelled(_flag)) from None
-    if cfg.init_from is not None:
-        from glad_rl.training.checkpoint import load_checkpoint
+    from glad_rl.training.checkpoint import last_checkpoint_path, load_checkpoint
 
+    if cfg.init_from is not None:
         try:
             load_checkpoint(cfg.init_from, encoder=cfg.encoder)
         except (FileNotFoundError, ValueError) as err:
@@ -231,7 +231,7 @@ def check_config(cfg: TrainConfig) -> None:
     written = _run_in(out)
     own = cfg.resume is not None and Path(cfg.resume).resolve().parent.parent == out.resolve()
     if written is not None and not own:
-        last = out / "checkpoints" / "last.pt"
+        last = last_checkpoint_path(out)
         hint = f"continue it with --resume {last} --iterations N, or " if last.is_file() else ""
         raise ValueError(f"--out {out} already holds a run ({written}); {hint}pass another --out")
     import torch

@@ -28,9 +28,10 @@ from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
-from torchrl.envs import EnvBase, TransformedEnv
 
 if TYPE_CHECKING:
+    from torchrl.envs import EnvBase
+
     from glad_rl.training.trainer import PPOTrainer
 
 CHECKPOINT_FORMAT = "glad_rl.ppo_checkpoint"
@@ -210,6 +211,8 @@ def _upgrade_v1_rank(rank: dict, own_extra: dict) -> dict:
 def env_layers(env: EnvBase) -> list[nn.Module]:
     """The env's modules that hold run state, outermost first: the transform of each ``TransformedEnv``
     layer (torchrl's ``TransformedEnv.state_dict`` is its transform's alone), then the base env."""
+    from torchrl.envs import TransformedEnv  # here: reading a checkpoint needs torch only
+
     layers = []
     while isinstance(env, TransformedEnv):
         layers.append(env.transform)
