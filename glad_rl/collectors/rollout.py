@@ -1,9 +1,9 @@
 """On-device rollout collection for batched envs, behind one small interface (``rollout()``, ``reset()``).
 
 - :class:`TorchRLRollouts`: torchrl's own ``Collector`` (one batch = one rollout), the trainer's
-  default — measured on the CPU it costs *less* per step than the hand-written loop (see
-  ``docs/_parts/bench_training.md``), and the issue's H100 numbers (1.5-2.2 ms per step against a
-  ~16 ms physics step at 4096 envs) do not make its overhead dominant either.
+  default: on the CPU it is within run-to-run noise of the hand-written loop, and on an H100 its 1.5-2.2
+  ms per step is small against the ~16 ms physics step at 4096 envs (``docs/BENCHMARKS.md``,
+  "Collector").
 - :class:`RolloutCollector`: the lean alternative, ``env.step_and_maybe_reset`` in a loop writing
   into one preallocated ``(num_envs, T)`` TensorDict; it can drop keys PPO does not need
   (``("next", "height_map")``: a quarter of the rollout memory at 4096 x 24). Selected with

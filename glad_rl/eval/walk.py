@@ -41,8 +41,7 @@ WALK_METRICS = {"forward_speed": "m/s", "tracking_error": "m/s", "yaw_drift": "r
 
 @dataclass
 class WalkCheckConfig:
-    """What :func:`walk_check` runs (defaults: issue 17's check: 64 robots, 0.5 / 1.0 / 1.5 m/s, 10 s,
-    2 s settle)."""
+    """What :func:`walk_check` runs (defaults: 64 robots, 0.5 / 1.0 / 1.5 m/s, 10 s, 2 s settle)."""
 
     commands: tuple[float, ...] = (0.5, 1.0, 1.5)
     num_robots: int = 64
