@@ -67,11 +67,11 @@ class PPOTrainer:
             iteration after the update (None: the actor has no BatchNorm CNN).
         curriculum: optional :class:`~glad_rl.envs.curriculum.TerrainCurriculum` of ``env``; its
             promotions / demotions per iteration are logged.
+        dist: this process's rank in a data-parallel run (:mod:`.distributed`); default: one process.
+            Every rank builds its own trainer on its own envs; rank 0's parameters are broadcast here.
 
     Checkpoints (:mod:`.checkpoint`) hold the state dicts of the actor, critic, normalisers, optimiser
     and ``env`` (its generators and terrain levels), the trainer's random streams and the iteration.
-        dist: this process's rank in a data-parallel run (:mod:`.distributed`); default: one process.
-            Every rank builds its own trainer on its own envs; rank 0's parameters are broadcast here.
     """
 
     def __init__(self, cfg: TrainConfig, env: EnvBase, actor: ProbabilisticTensorDictSequential,
