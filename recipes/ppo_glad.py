@@ -31,17 +31,10 @@ from pathlib import Path
 
 from glad_rl.cli import OneLineErrorParser, fail, parse_bool, plural, quiet_warp
 from glad_rl.collectors import COLLECTORS
-from glad_rl.envs.config import ENV_PRESETS
-from glad_rl.training.config import (
-    BACKEND_NAMES,
-    COURSE_NAMES,
-    ENCODER_NAMES,
-    LOGGER_NAMES,
-    ConfigError,
-    PPOConfig,
-    TrainConfig,
-    small_demo_config,
-)
+from glad_rl.envs.backends import BACKEND_NAMES
+from glad_rl.envs.config import COURSE_NAMES, ENV_PRESETS
+from glad_rl.modules import ENCODER_NAMES
+from glad_rl.training.config import LOGGER_NAMES, ConfigError, PPOConfig, TrainConfig, small_demo_config
 
 # Flags that may differ from the checkpoint's config when resuming (they do not change the numbers).
 RESUME_OVERRIDES = ("iterations", "out", "checkpoint_every", "keep_last", "keep_every", "logger")
@@ -227,9 +220,9 @@ def check_config(cfg: TrainConfig) -> None:
         cfg.validate()
     except ConfigError as err:
         raise ValueError(err.spelled(_flag)) from None
-    if cfg.init_from is not None:
-        from glad_rl.training.checkpoint import load_checkpoint
+    from glad_rl.training.checkpoint import last_checkpoint_path, load_checkpoint
 
+    if cfg.init_from is not None:
         try:
             load_checkpoint(cfg.init_from, encoder=cfg.encoder)
         except (FileNotFoundError, ValueError) as err:
@@ -238,7 +231,7 @@ def check_config(cfg: TrainConfig) -> None:
     written = _run_in(out)
     own = cfg.resume is not None and Path(cfg.resume).resolve().parent.parent == out.resolve()
     if written is not None and not own:
-        last = out / "checkpoints" / "last.pt"
+        last = last_checkpoint_path(out)
         hint = f"continue it with --resume {last} --iterations N, or " if last.is_file() else ""
         raise ValueError(f"--out {out} already holds a run ({written}); {hint}pass another --out")
     import torch

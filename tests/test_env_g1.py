@@ -327,7 +327,7 @@ def test_fused_step_and_maybe_reset_equals_torchrls(stage, branch_free):
                              else EnvBase.step_and_maybe_reset(env, roots[i]))
             steps.append(out)
         resets += int(steps[0]["next", "done"].sum())
-        envs[1]._gen.set_state(envs[0]._gen.get_state())
+        envs[1].load_state_dict(envs[0].state_dict())  # the generator (and the levels, all 0 here)
         assert (steps[0] == steps[1]).all(), "step outputs differ"
         assert set(roots[0].keys(True, True)) == set(roots[1].keys(True, True))
         assert (roots[0] == roots[1]).all(), "reset roots differ"
@@ -443,6 +443,7 @@ def test_heading_controller_and_resampling():
     yaw = torch.atan2(2 * (q[:, 0] * q[:, 3] + q[:, 1] * q[:, 2]), 1 - 2 * (q[:, 2] ** 2 + q[:, 3] ** 2))
     err = torch.remainder(cmd.heading - yaw + math.pi, 2 * math.pi) - math.pi
     assert torch.allclose(cmd.command[:, 2], (0.5 * err).clamp(-1, 1), atol=1e-5)
+    torch.testing.assert_close(td["base_yaw"], yaw)  # the heading the env reports is the body's
 
 
 def test_close_releases_the_backend():

@@ -17,19 +17,18 @@ from torchrl.envs import EnvBase
 
 from glad_rl.envs.backends import check_backend_name, make_backend
 from glad_rl.envs.commands import VelocityCommand
-from glad_rl.envs.config import EnvConfig, make_config
+from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
-from glad_rl.envs.observations import PROPRIO_DIM, actor_proprio, gravity_in_base
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
 from glad_rl.envs.rewards import RewardInputs, compute_reward_terms, posture_std_walking
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
-from glad_rl.envs.scene import COURSE_COMMANDS, TerrainScene, make_scene
+from glad_rl.envs.scene import TerrainScene, make_scene
 from glad_rl.envs.threads import single_threaded_torch
 
-__all__ = ["G1LocomotionEnv", "make_env", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM"]
+__all__ = ["G1LocomotionEnv", "make_env"]
 
-CRITIC_PROPRIO_DIM = PROPRIO_DIM + 3  # + base linear velocity = 99
 _SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
 
 
@@ -47,11 +46,17 @@ class G1LocomotionEnv(EnvBase):
     pose 29, joint velocities 29, previous action 29; ``height_map`` (N, 33, 21, 3); ``critic_proprio``
     (N, 99) = base linear velocity (base frame) 3 + the noiseless 96; ``critic_height_map`` noiseless.
     Info keys: ``("reward_terms", name)`` (N, 1) weighted per-term rewards; ``terrain_level`` (N,) int64;
-    ``base_pos_w`` (N, 3); ``foot_pos_w`` (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
+    ``base_pos_w`` (N, 3); ``base_yaw`` (N,) rad, the heading the map is aligned with; ``foot_pos_w``
+    (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
     bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3);
     ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the command asked.
     On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
     level of the envs being reset.
+
+    Each operation is two methods. ``_step`` (torchrl's step hook), ``_reset_masked`` (behind torchrl's
+    ``_reset`` and the fused :meth:`step_and_maybe_reset`) and ``_respawn`` make the random draws and the
+    physics calls; ``_step_math``, ``_reset_math`` and ``_respawn_math`` are the tensor math between
+    them, with no generator and no host read, so ``cfg.compile_math`` compiles each into one graph.
     """
 
     def __init__(self, backend, scene: TerrainScene, cfg: EnvConfig, seed: int = 0):
@@ -78,15 +83,14 @@ class G1LocomotionEnv(EnvBase):
             posture_std_walking(g1.JOINT_NAMES, cfg.rewards.posture_std_walking), **f32)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
-        # The tensor math of a step, a reset and a respawn (everything between the random draws and the
-        # physics calls), each optionally fused into one graph by torch.compile (``cfg.compile_math``).
-        # The graph's own kernel takes ~20 us at 16 envs; the rest of a call is per-input bookkeeping, of
-        # which the input size/stride asserts (~0.5 us per input, ~40 inputs) are dropped: shapes are fixed.
-        compiled = ((lambda f: torch.compile(f, dynamic=False, options={"size_asserts": False}))
-                    if cfg.compile_math else (lambda f: f))
-        self._step_fn = compiled(self._step_math)
-        self._reset_fn = compiled(self._reset_math)
-        self._spawn_fn = compiled(self._spawn_math)
+        if cfg.compile_math:
+            # Each *_math method becomes one fused graph. The graph's own kernel takes ~20 us at 16 envs;
+            # the rest of a call is per-input bookkeeping, of which the input size/stride asserts (~0.5 us
+            # per input, ~40 inputs) are dropped: shapes are fixed.
+            options = {"size_asserts": False}
+            self._step_math = torch.compile(self._step_math, dynamic=False, options=options)
+            self._reset_math = torch.compile(self._reset_math, dynamic=False, options=options)
+            self._respawn_math = torch.compile(self._respawn_math, dynamic=False, options=options)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
         self.reward_weights = cfg.rewards.weights()
@@ -128,6 +132,7 @@ class G1LocomotionEnv(EnvBase):
              "terrain_level": Bounded(0, self.scene.num_levels - 1, shape=bshape, dtype=torch.int64,
                                       device=dev),
              "base_pos_w": Unbounded((n, 3), device=dev),
+             "base_yaw": Unbounded(bshape, device=dev),
              "foot_pos_w": Unbounded((n, 2, 3), device=dev),
              "foot_contact": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
              "touchdown": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
@@ -145,6 +150,27 @@ class G1LocomotionEnv(EnvBase):
 
     def _set_seed(self, seed: int | None) -> None:
         self._gen.manual_seed(0 if seed is None else int(seed))
+
+    # -- run state (torchrl's pattern: ``state_dict()`` carries it, as ``VecNorm``'s statistics) ----------
+    def get_extra_state(self) -> dict[str, torch.Tensor]:
+        """What a resumed run needs of the env, as host tensors: ``generator`` (the state of the generator
+        of spawns, commands, noise and randomisation) and ``levels`` (N,) int64, each env's terrain level.
+
+        Physics, commands and episode timers are not in it: a resumed run starts fresh episodes.
+        """
+        return {"generator": self._gen.get_state(), "levels": self.levels.detach().cpu().clone()}
+
+    def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`get_extra_state`; ValueError when the levels do not fit this env."""
+        levels = state["levels"]
+        if tuple(levels.shape) != (self.num_envs,):
+            raise ValueError(f"saved terrain levels have shape {tuple(levels.shape)}, this env has "
+                             f"({self.num_envs},)")
+        if bool(((levels < 0) | (levels >= self.scene.num_levels)).any()):
+            raise ValueError(f"saved terrain levels must be in [0, {self.scene.num_levels}), got "
+                             f"{levels.tolist()}")
+        self._gen.set_state(state["generator"])
+        self.levels = levels.to(self.device, torch.long)
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Release the backend's resources (e.g. the CPU rollout thread pool)."""
@@ -199,11 +225,11 @@ class G1LocomotionEnv(EnvBase):
         gen = self._gen
         draws = (self.scene.draw_spawn(self.num_envs, gen),
                  torch.rand(self.num_envs, g1.NUM_JOINTS, device=self.device, generator=gen))
-        qpos, qvel = self._spawn_fn(mask, *draws)
+        qpos, qvel = self._respawn_math(mask, *draws)
         self.backend.set_state(mask, qpos, qvel)
 
-    def _spawn_math(self, mask: torch.Tensor, spawn_draws, joint_draws: torch.Tensor
-                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    def _respawn_math(self, mask: torch.Tensor, spawn_draws, joint_draws: torch.Tensor
+                      ) -> tuple[torch.Tensor, torch.Tensor]:
         """Spawn states (qpos (N, nq), qvel (N, nv)) from the draws (:meth:`TerrainScene.draw_spawn`, U(0, 1)
         joint offsets (N, 29)); records the masked envs' spawn xy and lane headings."""
         xy, yaw = self.scene.spawn(self.levels, self.types, spawn_draws)
@@ -235,7 +261,7 @@ class G1LocomotionEnv(EnvBase):
         with single_threaded_torch(self.device):
             if tensordict.device != self.device:
                 tensordict = tensordict.to(self.device)
-            tensordict.set("next", self._step_proc_data(self._step_envs(tensordict, respawn_diverged=False)))
+            tensordict.set("next", self._step_proc_data(self._step(tensordict, respawn_diverged=False)))
             root = self._step_mdp(tensordict)
             done = tensordict.get(("next", "done")).reshape(self.num_envs)
             if self.branch_free_reset or bool(done.any()):
@@ -244,28 +270,27 @@ class G1LocomotionEnv(EnvBase):
             return tensordict, root
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        """torchrl's reset hook: a (partial) reset from torchrl's input, its ``"_reset"`` mask and optional
+        ``terrain_level``."""
         with single_threaded_torch(self.device):
-            return self._reset_envs(tensordict)
-
-    def _reset_envs(self, tensordict: TensorDictBase | None) -> TensorDictBase:
-        """A (partial) reset from torchrl's input: its ``"_reset"`` mask and optional ``terrain_level``."""
-        n, dev = self.num_envs, self.device
-        mask = torch.ones(n, dtype=torch.bool, device=dev)
-        if tensordict is not None and "_reset" in tensordict.keys():
-            mask = tensordict.get("_reset").reshape(n).to(torch.bool)
-        if tensordict is not None and "terrain_level" in tensordict.keys():
-            new = tensordict.get("terrain_level").reshape(n).to(torch.long)
-            if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
-                raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got {new.tolist()}")
-            self.levels = torch.where(mask, new, self.levels)
-        return self._reset_masked(mask)
+            n, dev = self.num_envs, self.device
+            mask = torch.ones(n, dtype=torch.bool, device=dev)
+            if tensordict is not None and "_reset" in tensordict.keys():
+                mask = tensordict.get("_reset").reshape(n).to(torch.bool)
+            if tensordict is not None and "terrain_level" in tensordict.keys():
+                new = tensordict.get("terrain_level").reshape(n).to(torch.long)
+                if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
+                    raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got "
+                                     f"{new.tolist()}")
+                self.levels = torch.where(mask, new, self.levels)
+            return self._reset_masked(mask)
 
     def _reset_masked(self, mask: torch.Tensor) -> TensorDict:
         """Reset the ``mask`` (N,) envs (randomisation, respawn, episode state); outputs of every env."""
         self.randomizer.reset(mask, self._gen)
         self._respawn(mask)
         draws = {"resample": self.commands.draw(self._gen), **self._draws(push=False)}
-        out = self._reset_fn(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask, draws)
+        out = self._reset_math(self.backend.qpos, self.backend.qvel, self.backend.sensordata, mask, draws)
         return self._as_tensordict(out)
 
     def _reset_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor, mask: torch.Tensor,
@@ -291,35 +316,33 @@ class G1LocomotionEnv(EnvBase):
         return out
 
     # -- step --------------------------------------------------------------------------------------------
-    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+    def _step(self, tensordict: TensorDictBase, respawn_diverged: bool = True) -> TensorDictBase:
+        """torchrl's step hook: one policy step. ``respawn_diverged``: restart diverged worlds at once (a
+        host read on the GPU); False when a reset of the done envs follows anyway
+        (:meth:`step_and_maybe_reset`)."""
         with single_threaded_torch(self.device):
-            return self._step_envs(tensordict, respawn_diverged=True)
+            n, cfg = self.num_envs, self.cfg
+            action = tensordict.get("action")
+            if tuple(action.shape) != (n, g1.NUM_JOINTS):
+                raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
+            if cfg.check_action and not bool(torch.isfinite(action).all()):
+                raise ValueError("action contains NaN or inf values")
+            action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
+            target = self._stand_q + action * self._action_scale
+            self.backend.step(target)
 
-    def _step_envs(self, tensordict: TensorDictBase, respawn_diverged: bool) -> TensorDictBase:
-        """One policy step. ``respawn_diverged``: restart diverged worlds at once (a host read on the GPU);
-        False when a reset of the done envs follows anyway (:meth:`step_and_maybe_reset`)."""
-        n, cfg = self.num_envs, self.cfg
-        action = tensordict.get("action")
-        if tuple(action.shape) != (n, g1.NUM_JOINTS):
-            raise ValueError(f"action must have shape {(n, g1.NUM_JOINTS)}, got {tuple(action.shape)}")
-        if cfg.check_action and not bool(torch.isfinite(action).all()):
-            raise ValueError("action contains NaN or inf values")
-        action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
-        target = self._stand_q + action * self._action_scale
-        self.backend.step(target)
-
-        b = self.backend
-        draws = self._draws(push=True)
-        diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
-        out = self._step_fn(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
-        # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
-        # follows. A host sync on GPU, but only once the step's math has been launched.
-        if respawn_diverged:
-            bad = out["nan_reset"][:, 0]
-            if bool(bad.any()):
-                self._respawn(bad)
-        self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
-        return self._as_tensordict(out)
+            b = self.backend
+            draws = self._draws(push=True)
+            diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
+            out = self._step_math(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
+            # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
+            # follows. A host sync on GPU, but only once the step's math has been launched.
+            if respawn_diverged:
+                bad = out["nan_reset"][:, 0]
+                if bool(bad.any()):
+                    self._respawn(bad)
+            self.randomizer.push(draws["push"])  # after the math: it read this step's velocities
+            return self._as_tensordict(out)
 
     def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor,
                    diverged: torch.Tensor | None, action: torch.Tensor, target: torch.Tensor,
@@ -412,7 +435,7 @@ class G1LocomotionEnv(EnvBase):
             "reward_terms": terms,
             # Copies: on the warp backend these would be views of simulator memory, changing under a
             # caller who keeps the tensordict.
-            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(),
+            "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(), "base_yaw": s["yaw"],
             "foot_pos_w": s["foot_pos_w"].clone(),
             "foot_contact": s["contact"], "touchdown": touchdown,
             "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,
@@ -432,7 +455,7 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
         stage: 1 (perfect perception) or 2 (noise and randomisation on); selects the training layout.
         terrain: None = the stage's curriculum ``TerrainLayout``; ``"flat"``; a test-course name
             ``"a".."d"`` (eval mode: robots over ``course_instances`` instances facing +x, fixed command
-            ``COURSE_COMMANDS[name]`` unless ``fixed_command`` is given); or a ``HeightGrid``.
+            ``(COURSE_VX[name], 0, 0)`` unless ``fixed_command`` is given); or a ``HeightGrid``.
         device: torch device of the state and every tensor the env returns.
         seed: seeds the layout / courses' generation and the env's generator.
         **config_overrides: any field of :class:`~glad_rl.envs.config.EnvConfig` or its sections by name,
@@ -442,8 +465,8 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=No
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
     cfg = make_config(stage, **config_overrides)
-    if isinstance(terrain, str) and terrain in COURSE_COMMANDS and cfg.commands.fixed_command is None:
-        cfg.commands.fixed_command = COURSE_COMMANDS[terrain]
+    if isinstance(terrain, str) and terrain in COURSE_NAMES and cfg.commands.fixed_command is None:
+        cfg.commands.fixed_command = (COURSE_VX[terrain], 0.0, 0.0)
     dev = torch.device(device)
     scene = make_scene(terrain, cfg, seed, dev)
     model = g1.build_model(scene.hfields, timestep=cfg.sim.timestep, iterations=cfg.sim.iterations,

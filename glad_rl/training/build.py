@@ -8,13 +8,14 @@ import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
-from glad_rl.training.config import TrainConfig
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
+from glad_rl.training.config import LOGGER_NAMES, TrainConfig
 from glad_rl.training.distributed import Distributed
 from glad_rl.training.trainer import PPOTrainer
 
 # Where the normalisers write; the actor / critic read these instead of the raw observations.
-NORM_KEYS = {"actor": ("proprio", "proprio_normalized", 96),
-             "critic": ("critic_proprio", "critic_proprio_normalized", 99)}
+NORM_KEYS = {"actor": ("proprio", "proprio_normalized", PROPRIO_DIM),
+             "critic": ("critic_proprio", "critic_proprio_normalized", CRITIC_PROPRIO_DIM)}
 
 
 def make_logger(cfg: TrainConfig) -> Logger:
@@ -23,7 +24,7 @@ def make_logger(cfg: TrainConfig) -> Logger:
         return CSVLogger(exp_name="logs", log_dir=str(Path(cfg.out)))
     if cfg.logger == "tensorboard":
         return TensorboardLogger(exp_name="tb", log_dir=str(Path(cfg.out)))
-    raise ValueError(f"unknown logger {cfg.logger!r}; choose csv or tensorboard")
+    raise ValueError(f"unknown logger {cfg.logger!r}; choose one of {LOGGER_NAMES}")
 
 
 def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger | None = None,
@@ -35,42 +36,30 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     ``cfg.num_envs`` envs on its own device, and starts from rank 0's parameters; only rank 0 makes
     a logger (``logger`` is ignored on the others).
     """
-    from glad_rl.envs.transforms import TerrainCurriculum
+    from glad_rl.envs.curriculum import TerrainCurriculum
     from glad_rl.modules import make_actor_critic
 
     cfg.validate()
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank
     # torch.distributions (the Gaussian policy's action samples) only draws from torch's default
-    # generator; it is seeded here and its state goes into every checkpoint.
+    # generator; it is seeded here, and the trainer's checkpoints keep its state.
     torch.manual_seed(seed)
     if env is None:
         env = make_training_env(cfg, dist)
-    base = env.base_env if isinstance(env, TransformedEnv) else env
     actor, critic = make_actor_critic(
         cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
         seed=seed, device=env.device)
-    # Generator states that go into checkpoints: the env's (spawns, commands, noise) and the
-    # curriculum's (random level after the top one). Both are private attributes of their owners.
-    generators = {}
-    if isinstance(getattr(base, "_gen", None), torch.Generator):
-        generators["env"] = base._gen
     curriculum = None
     if isinstance(env, TransformedEnv):
         transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
-        for i, t in enumerate(transforms):
-            if isinstance(getattr(t, "_gen", None), torch.Generator):
-                generators[f"transform{i}"] = t._gen
-            if isinstance(t, TerrainCurriculum):
-                curriculum = t
-    levels_owner = base if hasattr(base, "levels") else None
+        curriculum = next((t for t in transforms if isinstance(t, TerrainCurriculum)), None)
     if not dist.is_main:
         logger = None
     elif logger is None:
         logger = make_logger(cfg)
-    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, levels_owner=levels_owner, logger=logger,
-                      generators=generators, curriculum=curriculum, dist=dist)
+    return PPOTrainer(cfg, env, actor, critic, NORM_KEYS, logger=logger, curriculum=curriculum, dist=dist)
 
 
 def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvBase:
@@ -80,7 +69,7 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     own terrain layout draw, spawns, commands and curriculum draws.
     """
     from glad_rl.envs import make_env
-    from glad_rl.envs.transforms import TerrainCurriculum
+    from glad_rl.envs.curriculum import TerrainCurriculum
 
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank
@@ -90,5 +79,5 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
                    device=str(dist.device_for(cfg.device)), seed=seed, **overrides)
     if cfg.terrain is None:
-        env = TransformedEnv(env, TerrainCurriculum(seed=seed))
+        env = TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
     return env

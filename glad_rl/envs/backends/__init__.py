@@ -1,27 +1,28 @@
-"""Physics backends behind one protocol: ``"cpu"`` (MuJoCo C, threaded) and ``"warp"`` (MuJoCo-Warp)."""
+"""Physics backends behind one protocol: ``"cpu"`` (MuJoCo C, threaded) and ``"warp"`` (MuJoCo-Warp).
+
+The backend classes and the protocol load on first use (PEP 562): :data:`BACKENDS` and its names import
+without torch or mujoco (a recipe's ``--help`` lists them), and warp loads only for the warp backend.
+"""
 
 from __future__ import annotations
 
-import importlib
+from typing import TYPE_CHECKING
 
-import mujoco
-import torch
+from glad_rl._lazy import lazy_exports
 
-from glad_rl.envs.backends.base import PhysicsBackend
+if TYPE_CHECKING:
+    import mujoco
+    import torch
 
-BACKENDS = {"cpu": ("glad_rl.envs.backends.mjcpu", "MujocoCpuBackend"),
-            "warp": ("glad_rl.envs.backends.mjwarp", "MujocoWarpBackend")}
+    from glad_rl.envs.backends.base import PhysicsBackend
 
-__all__ = ["BACKENDS", "PhysicsBackend", "MujocoCpuBackend", "MujocoWarpBackend", "check_backend_name",
-           "make_backend"]
+#: Backend name -> (module of this package, class).
+BACKENDS = {"cpu": ("mjcpu", "MujocoCpuBackend"), "warp": ("mjwarp", "MujocoWarpBackend")}
+BACKEND_NAMES = tuple(BACKENDS)
+_WHERE = {cls: module for module, cls in BACKENDS.values()} | {"PhysicsBackend": "base"}
 
-
-def __getattr__(name: str):
-    # Lazy, so importing the package does not import warp (slow) unless the warp backend is used.
-    for module, cls in BACKENDS.values():
-        if name == cls:
-            return getattr(importlib.import_module(module), cls)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+__all__ = ["BACKENDS", "BACKEND_NAMES", "check_backend_name", "make_backend", *_WHERE]
+__getattr__, __dir__ = lazy_exports(__name__, _WHERE)
 
 
 def check_backend_name(name: str) -> None:
@@ -34,5 +35,4 @@ def make_backend(name: str, model: mujoco.MjModel, num_envs: int, substeps: int,
                  device: str | torch.device = "cpu", **kwargs) -> PhysicsBackend:
     """Build the backend called ``name`` (one of :data:`BACKENDS`) over ``num_envs`` copies of ``model``."""
     check_backend_name(name)
-    module, cls = BACKENDS[name]
-    return getattr(importlib.import_module(module), cls)(model, num_envs, substeps, device=device, **kwargs)
+    return __getattr__(BACKENDS[name][1])(model, num_envs, substeps, device=device, **kwargs)
