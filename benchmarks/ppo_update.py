@@ -69,7 +69,8 @@ def synthetic_rollout(trainer, num_envs: int, steps: int, device: torch.device) 
     nxt = {k: v for k, v in obs().items() if k.startswith("critic")}
     nxt.update(reward=torch.randn(num_envs, steps, 1, device=device, generator=gen) * 0.05, done=done,
                terminated=done, truncated=torch.zeros_like(done))
-    batch = TensorDict({**obs(), "next": TensorDict(nxt, [num_envs, steps])}, [num_envs, steps], device=device)
+    batch = TensorDict({**obs(), "next": TensorDict(nxt, [num_envs, steps])}, [num_envs, steps],
+                       device=device)
     flat = batch.reshape(-1)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         parts = [trainer.policy(chunk) for chunk in flat.split(num_envs)]
