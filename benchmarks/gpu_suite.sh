@@ -1,21 +1,37 @@
 #!/usr/bin/env bash
-# The GPU measurements of docs/BENCHMARKS.md in one unattended command (fits one 10-minute device call):
-#   bash benchmarks/gpu_suite.sh OUT_DIR [LOG_DIR]     (LOG_DIR, default OUT_DIR: the printed tables)
-# Each stage has its own time limit so one failure leaves the others' results.
-# Stages, most needed first: env vs raw mujoco_warp (issue 5, compiles warp's kernels), one full PPO
-# iteration per encoder (issue 6), encoders (issue 2), terrain sampler (issue 3), single-robot
-# inference latency of the exported policy (issue 8).
+# The training-throughput figures of docs/BENCHMARKS.md in one unattended device call (planned for under
+# 10 minutes with warp's kernel compile; every stage has its own time limit, so a stage cut short leaves
+# the others, and the summary takes what is there):
+#   bash benchmarks/gpu_suite.sh OUT_DIR [SUMMARY_JSON]
+# Stage-1 curriculum layout, GLAD / AME / AME-GC, the old training path (torchrl's Collector and generic
+# step_and_maybe_reset, the per-step action check, fp32) against the new one (lean collector, fused
+# sync-free reset, bf16 encoders); env vs raw mujoco_warp; the encoder training step at 24,576. Then
+# benchmarks/summarize_gpu.py writes SUMMARY_JSON (default OUT_DIR/summary.json; commit it as
+# benchmarks/results/<YYYY-MM-DD>_<card>.json).
+# CPU smoke test of the script itself: SUITE_DEVICE=cpu SUITE_ENVS="2" SUITE_TERRAIN=flat bash ... OUT
 set -u
-out=${1:?usage: gpu_suite.sh OUT_DIR [LOG_DIR]}; logs=${2:-$out}; mkdir -p "$out" "$logs"
-export PYTHONUNBUFFERED=1
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$logs/gpu.txt"
-date -u +%FT%TZ | tee -a "$logs/gpu.txt"
-timeout 250 python benchmarks/env_gpu.py --num-envs 1024,4096,8192 --steps 50 --repeats 2 --profile-steps 5 \
-  --out "$out/env_gpu" 2>&1 | tee "$logs/env_gpu.log"
-timeout 90 python benchmarks/ppo_iteration.py --device cuda --backend warp --num-envs 4096 \
-  --encoders glad,ame,ame_gc --repeats 2 --out "$out/ppo_iteration" 2>&1 | tee "$logs/ppo_iteration.log"
-timeout 90 python benchmarks/encoders.py --device cuda --encoders glad ame ame_gc glad_no_global glad_no_local \
-  --warmup 5 --repeats 10 --out "$out/encoders" 2>&1 | tee "$logs/encoders.log"
-timeout 45 python benchmarks/terrain.py --device cuda --out "$out/terrain" 2>&1 | tee "$logs/terrain.log"
-timeout 75 python benchmarks/inference.py --device cuda --pin-core 2 --out "$out/inference" 2>&1 \
-  | tee "$logs/inference.log"
+out=${1:?usage: gpu_suite.sh OUT_DIR [SUMMARY_JSON]}; summary=${2:-$out/summary.json}
+dev=${SUITE_DEVICE:-cuda}; read -r -a counts <<< "${SUITE_ENVS:-4096 8192}"
+terrain=(); [ -n "${SUITE_TERRAIN:-}" ] && terrain=(--terrain "$SUITE_TERRAIN")
+steps=${SUITE_STEPS:-24}; batch=${SUITE_BATCH:-24576}
+mkdir -p "$out"; export PYTHONUNBUFFERED=1
+quiet() { grep --line-buffered -v -E "^Module |^Warp |^   "; }
+[ "$dev" = cuda ] && nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
+first=1
+for n in "${counts[@]}"; do
+  t=60; [ $first = 1 ] && t=240  # the first stage compiles warp's kernels
+  env_args=(--device "$dev" --num-envs "$n" --stage 1 "${terrain[@]}" --steps 30 --warmup 5 --repeats 2
+            --profile-steps 3)
+  timeout $t python benchmarks/env_gpu.py "${env_args[@]}" --out "$out/env_new_$n" 2>&1 | quiet
+  timeout 60 python benchmarks/env_gpu.py "${env_args[@]}" --generic-reset --out "$out/env_old_$n" 2>&1 | quiet
+  encoders=glad,ame,ame_gc; [ $first = 1 ] || encoders=glad
+  ppo_args=(--device "$dev" --backend warp --num-envs "$n" --encoders "$encoders" --stage 1 "${terrain[@]}"
+            --steps-per-env "$steps" --repeats 2)
+  timeout 120 python benchmarks/ppo_iteration.py "${ppo_args[@]}" --amp --out "$out/ppo_new_$n" 2>&1 | quiet
+  timeout 120 python benchmarks/ppo_iteration.py "${ppo_args[@]}" --collector torchrl --generic-reset \
+    --check-action --out "$out/ppo_old_$n" 2>&1 | quiet
+  first=0
+done
+timeout 90 python benchmarks/encoders.py --device "$dev" --encoders glad ame ame_gc --batches "$batch" \
+  --variants fp32,bf16_cl --warmup 3 --repeats 5 --rollout-batch 0 --out "$out/encoders" 2>&1 | quiet
+python benchmarks/summarize_gpu.py "$out" --out "$summary"
