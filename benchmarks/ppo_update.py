@@ -52,7 +52,7 @@ class ShapeOnlyEnv(EnvBase):
         raise RuntimeError("ShapeOnlyEnv is not meant to run")
 
     def _set_seed(self, seed):
-        pass
+        """Nothing here draws random numbers."""
 
 
 def synthetic_rollout(trainer, num_envs: int, steps: int, device: torch.device) -> TensorDict:
