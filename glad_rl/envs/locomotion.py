@@ -166,11 +166,14 @@ class G1LocomotionEnv(EnvBase):
         if tuple(levels.shape) != (self.num_envs,):
             raise ValueError(f"saved terrain levels have shape {tuple(levels.shape)}, this env has "
                              f"({self.num_envs},)")
-        if bool(((levels < 0) | (levels >= self.scene.num_levels)).any()):
-            raise ValueError(f"saved terrain levels must be in [0, {self.scene.num_levels}), got "
-                             f"{levels.tolist()}")
+        self._check_levels(levels, "saved terrain levels")
         self._gen.set_state(state["generator"])
         self.levels = levels.to(self.device, torch.long)
+
+    def _check_levels(self, levels: torch.Tensor, what: str) -> None:
+        """ValueError naming ``what`` unless every level is in [0, num_levels) (a host read)."""
+        if bool(((levels < 0) | (levels >= self.scene.num_levels)).any()):
+            raise ValueError(f"{what} must be in [0, {self.scene.num_levels}), got {levels.tolist()}")
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         """Release the backend's resources (e.g. the CPU rollout thread pool)."""
@@ -279,9 +282,7 @@ class G1LocomotionEnv(EnvBase):
                 mask = tensordict.get("_reset").reshape(n).to(torch.bool)
             if tensordict is not None and "terrain_level" in tensordict.keys():
                 new = tensordict.get("terrain_level").reshape(n).to(torch.long)
-                if bool(((new < 0) | (new >= self.scene.num_levels)).any()):
-                    raise ValueError(f"terrain_level must be in [0, {self.scene.num_levels}), got "
-                                     f"{new.tolist()}")
+                self._check_levels(new, "terrain_level")
                 self.levels = torch.where(mask, new, self.levels)
             return self._reset_masked(mask)
 

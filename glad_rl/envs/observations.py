@@ -11,7 +11,8 @@ import torch
 from glad_rl.envs.robots.g1 import NUM_JOINTS
 from glad_rl.envs.rotations import quat_rotate_inverse
 
-__all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM", "gravity_in_base", "actor_proprio"]
+__all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM", "gravity_in_base", "actor_proprio",
+           "critic_base_velocities"]
 
 #: The actor's proprio vector, in order: (name, size, unit). Joints in ``g1.JOINT_NAMES`` order.
 PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
@@ -25,6 +26,12 @@ PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
 PROPRIO_DIM = sum(size for _, size, _ in PROPRIO_LAYOUT)  # 96
 #: The critic's: the base linear velocity (m/s, base frame) 3, then the actor's vector without noise.
 CRITIC_PROPRIO_DIM = 3 + PROPRIO_DIM  # 99
+
+
+def critic_base_velocities(critic_proprio: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(base linear velocity (..., 3) m/s, base angular velocity (..., 3) rad/s), both noiseless and in the
+    base frame, out of a critic proprio vector (..., 99)."""
+    return critic_proprio[..., 0:3], critic_proprio[..., 3:6]
 
 
 def gravity_in_base(quat_wxyz: torch.Tensor) -> torch.Tensor:

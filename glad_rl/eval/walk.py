@@ -31,6 +31,8 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from glad_rl.envs.observations import critic_base_velocities
+
 __all__ = ["WalkCheckConfig", "WalkResult", "run_walk", "walk_check", "walk_markdown", "write_walk_results",
            "WALK_METRICS"]
 
@@ -127,8 +129,8 @@ def _accumulate(w: _Window, nxt: TensorDictBase, vx: float, dt: float, measuring
     """Fold one step's outputs into ``w``: robots that terminate leave (this step is their last)."""
     ended = nxt.get("terminated").reshape(-1)
     alive = w.alive & ~ended
-    vel = nxt.get("critic_proprio")
-    lin, yaw_rate = vel[:, 0:2], vel[:, 5]
+    lin_vel, ang_vel = critic_base_velocities(nxt.get("critic_proprio"))
+    lin, yaw_rate = lin_vel[:, 0:2], ang_vel[:, 2]
     foot, contact = nxt.get("foot_pos_w"), nxt.get("foot_contact")
     w.last_xy = torch.where(w.alive[:, None], nxt.get("base_pos_w")[:, :2], w.last_xy)
     swing = w.air + dt  # a foot touching down in this step was in the air this long

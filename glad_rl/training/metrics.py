@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
+from glad_rl.envs.observations import critic_base_velocities
 from glad_rl.training.distributed import Distributed
 
 
@@ -23,14 +24,15 @@ class EpisodeTracker:
 def tracking_errors(nxt: TensorDictBase, critic_proprio_key: str = "critic_proprio",
                     command_key: str = "command") -> dict[str, torch.Tensor]:
     """Mean velocity-tracking errors of a rollout's next-step entries (any batch shape), or {} when the
-    keys are absent: ``lin_vel_error`` m/s from the critic proprio's base linear velocity (entries 0:3)
-    and ``yaw_rate_error`` rad/s from its noiseless base angular velocity (entries 3:6), against the
-    commands (vx, vy, yaw rate) of the same steps."""
+    keys are absent: ``lin_vel_error`` m/s from the critic proprio's base linear velocity and
+    ``yaw_rate_error`` rad/s from its noiseless base angular velocity (``critic_base_velocities``), against
+    the commands (vx, vy, yaw rate) of the same steps."""
     proprio, command = nxt.get(critic_proprio_key, None), nxt.get(command_key, None)
     if proprio is None or command is None:
         return {}
-    lin = (proprio[..., 0:2] - command[..., 0:2]).norm(dim=-1).mean()
-    yaw = (proprio[..., 5] - command[..., 2]).abs().mean()
+    lin_vel, ang_vel = critic_base_velocities(proprio)
+    lin = (lin_vel[..., 0:2] - command[..., 0:2]).norm(dim=-1).mean()
+    yaw = (ang_vel[..., 2] - command[..., 2]).abs().mean()
     return {"lin_vel_error": lin, "yaw_rate_error": yaw}
 
 
