@@ -415,19 +415,6 @@ def test_stage1_perception_is_perfect():
     assert torch.equal(td["height_map"], td["critic_height_map"])
 
 
-def test_leaving_the_terrain_terminates():
-    grid = HeightGrid(np.zeros((61, 61)), 0.05, origin=(-1.5, -1.5))  # 3 m x 3 m, 1 m margin
-    env = make_env(num_envs=2, terrain=grid, seed=0, pd_natural_freq_hz=30.0)
-    td = env.reset()
-    qpos = env.backend.qpos.clone()
-    qpos[0, 0] = 0.8  # 0.7 m from the edge
-    env.backend.set_state(torch.tensor([True, False]), qpos, env.backend.qvel)
-    td["action"] = torch.zeros(2, 29)
-    out = env.step(td)["next"]
-    assert out["terminated"][:, 0].tolist() == [True, False]
-    assert not out["fell"].any()
-
-
 def test_heading_controller_and_resampling():
     env = make_env(num_envs=4, terrain="flat", seed=0, resample_s=0.1)
     td = env.reset()

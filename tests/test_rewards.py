@@ -3,62 +3,132 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import pytest
 import torch
 
 from glad_rl.envs import make_env
 from glad_rl.envs.config import ENV_PRESETS, REWARD_PARAMS, RewardConfig, make_config
-from glad_rl.envs.rewards import TERMS, RewardInputs, compute_reward_terms, posture_std_walking
+from glad_rl.envs.rewards import (
+    TERMS,
+    RewardInputs,
+    compute_reward_terms,
+    posture_std_walking,
+    reward_term,
+    swing_peak_update,
+)
 from glad_rl.envs.robots import g1
 
 
-def test_every_weight_field_has_a_term_and_only_nonzero_weights_are_computed():
-    weights = {f.name for f in dataclasses.fields(RewardConfig)} - REWARD_PARAMS
-    assert weights == set(TERMS)
+def test_every_weight_field_is_a_declared_term_and_only_nonzero_weights_are_computed():
+    fields = {f.name for f in dataclasses.fields(RewardConfig)}
+    assert fields - REWARD_PARAMS == set(TERMS) and REWARD_PARAMS <= fields
+    assert all(getattr(RewardConfig(), name) == term.weight for name, term in TERMS.items())
     cfg = RewardConfig(alive=0.0, posture=1.0)
     assert "alive" not in cfg.weights() and cfg.weights()["posture"] == 1.0
+    with pytest.raises(TypeError, match="tracking_sigma"):
+        reward_term(1.0, tracking_sigma=0.3)(lambda x, p: x)
 
 
 def _inputs(n=4, **kw):
     z = torch.zeros
     stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
-    std = torch.tensor(posture_std_walking(g1.JOINT_NAMES, RewardConfig().posture_std_walking))
     base = dict(lin_vel_b=z(n, 3), ang_vel_b=z(n, 3), gravity_b=torch.tensor([[0.0, 0.0, -1.0]]).repeat(n, 1),
-                command=z(n, 3), joint_pos=stand.repeat(n, 1), joint_limits_low=stand - 1,
-                joint_limits_high=stand + 1, joint_pos_stand=stand, posture_std_walking=std, torques=z(n, 29),
+                torso_gravity_b=torch.tensor([[0.0, 0.0, -1.0]]).repeat(n, 1), torso_ang_vel_w=z(n, 3),
+                angular_momentum=z(n, 3), command=z(n, 3), joint_pos=stand.repeat(n, 1),
+                joint_range=torch.stack((stand - 1, stand + 1), -1), joint_pos_stand=stand, torques=z(n, 29),
                 action=z(n, 29), prev_action=z(n, 29), feet_contact=torch.ones(n, 2, dtype=torch.bool),
                 touchdown=torch.zeros(n, 2, dtype=torch.bool), air_time=z(n, 2), feet_vel_w=z(n, 2, 3),
-                foot_height=z(n, 2), swing_peak=z(n, 2), undesired_count=z(n),
-                terminated=torch.zeros(n, dtype=torch.bool))
+                feet_force=z(n, 2, 3), foot_height=z(n, 2), swing_peak=z(n, 2), self_contact_force=z(n),
+                undesired_count=z(n), terminated=torch.zeros(n, dtype=torch.bool))
     return RewardInputs(**{**base, **kw})
 
 
-def test_walk_terms_at_the_stand_pose_and_away_from_it():
-    cfg = make_config(1, preset="walk").rewards
-    x = _inputs()
-    terms = compute_reward_terms(x, cfg)
-    assert set(terms) == set(cfg.weights())
-    for name in ("upright", "posture"):
-        torch.testing.assert_close(terms[name], torch.ones(4))
-    q = x.joint_pos.clone()
+def _walk_terms(**kw):
+    return compute_reward_terms(_inputs(n=kw.pop("n", 2), **kw), make_config(1, preset="walk").rewards)
+
+
+def _exp(v):
+    return math.exp(v)
+
+
+def test_mjlab_tracking_kernels_include_the_off_axis_velocities():
+    t = torch.tensor
+    terms = _walk_terms(n=1, command=t([[1.0, 0.0, 0.5]]), lin_vel_b=t([[0.5, 0.2, 0.1]]),
+                        ang_vel_b=t([[0.1, -0.2, 0.3]]))
+    # (1 - 0.5)^2 + 0.2^2 + 0.1^2 = 0.30 over sigma 0.25; (0.5 - 0.3)^2 + 0.1^2 + 0.2^2 = 0.09 over 0.5.
+    torch.testing.assert_close(terms["track_lin_vel"], torch.tensor([_exp(-1.2)]))
+    torch.testing.assert_close(terms["track_ang_vel"], torch.tensor([_exp(-0.18)]))
+    assert "track_lin_vel_xy" not in terms and "lin_vel_z" not in terms and "ang_vel_xy" not in terms
+
+
+def test_upright_body_rates_and_angular_momentum_read_the_torso_and_the_whole_robot():
+    t = torch.tensor
+    terms = _walk_terms(n=1, torso_gravity_b=t([[0.6, 0.0, -0.8]]), gravity_b=t([[0.0, 0.0, -1.0]]),
+                        torso_ang_vel_w=t([[0.3, -0.4, 2.0]]), angular_momentum=t([[1.0, 2.0, 2.0]]))
+    torch.testing.assert_close(terms["upright"], torch.tensor([_exp(-0.36 / 0.2)]))
+    torch.testing.assert_close(terms["body_ang_vel"], torch.tensor([0.25]))  # 0.3^2 + 0.4^2, not the yaw
+    torch.testing.assert_close(terms["angular_momentum"], torch.tensor([9.0]))
+
+
+def test_posture_has_mjlabs_three_regimes_by_total_command_speed():
+    stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+    q = stand.repeat(4, 1)
     q[:, g1.JOINT_NAMES.index("left_knee_joint")] += 0.35  # one walking std on one of 29 joints
-    moving = torch.tensor([[1.0, 0.0, 0.0]]).repeat(4, 1)
-    walking = compute_reward_terms(_inputs(joint_pos=q, command=moving), cfg)["posture"]
-    standing = compute_reward_terms(_inputs(joint_pos=q), cfg)["posture"]
-    torch.testing.assert_close(walking, torch.full((4,), torch.exp(torch.tensor(-1 / 29)).item()))
-    assert (standing < walking).all()  # the standing std (0.05 rad) is much tighter
+    # |cmd_xy| + |yaw|: 0.04 (standing), 1.4 (walking), 1.6 and 1.5 (running: 1.2 m/s + 0.4 rad/s counts).
+    cmd = torch.tensor([[0.04, 0.0, 0.0], [1.0, 0.0, 0.4], [1.2, 0.0, 0.4], [0.0, 0.0, 1.5]])
+    got = _walk_terms(n=4, joint_pos=q, command=cmd)["posture"]
+    want = [_exp(-(0.35 / 0.05) ** 2 / 29), _exp(-1 / 29), _exp(-(0.35 / 0.6) ** 2 / 29),
+            _exp(-(0.35 / 0.6) ** 2 / 29)]
+    torch.testing.assert_close(got, torch.tensor(want))
+    torch.testing.assert_close(_walk_terms(n=1)["posture"], torch.ones(1))
 
 
-def test_foot_terms_charge_only_a_robot_asked_to_move():
-    cfg = make_config(1, preset="walk").rewards
-    feet = dict(foot_height=torch.full((2, 2), 0.02), feet_vel_w=torch.ones(2, 2, 3),
-                touchdown=torch.ones(2, 2, dtype=torch.bool), swing_peak=torch.full((2, 2), 0.04))
-    cmd = torch.tensor([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    terms = compute_reward_terms(_inputs(n=2, command=cmd, **feet), cfg)
-    speed = 2 ** 0.5
-    torch.testing.assert_close(terms["foot_clearance"], torch.tensor([2 * 0.08**2 * speed, 0.0]))
-    torch.testing.assert_close(terms["foot_swing_height"], torch.tensor([2 * 0.06**2, 0.0]))
+def test_joint_limits_use_mjlabs_soft_limits():
+    q = torch.zeros(1, 29)
+    q[0, 0], q[0, 1], q[0, 2] = 0.95, -1.0, 0.85  # soft range [-0.9, 0.9] of [-1, 1]
+    rng = torch.tensor([[-1.0, 1.0]]).repeat(29, 1)
+    terms = _walk_terms(n=1, joint_pos=q, joint_range=rng, joint_pos_stand=torch.zeros(29))
+    torch.testing.assert_close(terms["joint_limits"], torch.tensor([0.05 + 0.1]))
+    paper = compute_reward_terms(_inputs(n=1, joint_pos=q, joint_range=rng), RewardConfig())
+    torch.testing.assert_close(paper["joint_limits"], torch.tensor([0.0]))  # factor 1: the hard range
+
+
+def test_foot_terms_match_mjlabs_formulas_and_charge_only_a_robot_asked_to_move():
+    cmd = torch.tensor([[1.0, 0.0, 0.0], [0.04, 0.0, 0.0]])  # moving; total speed under 0.05 (standing)
+    vel = torch.tensor([[3.0, 4.0, 9.0], [0.0, 1.0, 0.0]]).repeat(2, 1, 1)  # |v_xy| 5 and 1
+    contact = torch.tensor([[True, False]]).repeat(2, 1)
+    force = torch.tensor([[0.0, 0.0, 300.0], [30.0, 40.0, 0.0]]).repeat(2, 1, 1)
+    feet = dict(command=cmd, feet_vel_w=vel, foot_height=torch.tensor([[0.02, 0.15]]).repeat(2, 1),
+                swing_peak=torch.tensor([[0.05, 0.12]]).repeat(2, 1), feet_contact=contact, feet_force=force,
+                touchdown=torch.ones(2, 2, dtype=torch.bool))
+    terms = _walk_terms(**feet)
+    torch.testing.assert_close(terms["foot_clearance"], torch.tensor([0.08 * 5 + 0.05 * 1, 0.0]))
+    torch.testing.assert_close(terms["foot_swing_height"], torch.tensor([0.5**2 + 0.2**2, 0.0]))
+    torch.testing.assert_close(terms["feet_slip"], torch.tensor([25.0, 0.0]))  # the foot in contact only
+    torch.testing.assert_close(terms["soft_landing"], torch.tensor([300.0 + 50.0, 0.0]))
+    paper = compute_reward_terms(_inputs(n=2, **feet), RewardConfig())
+    torch.testing.assert_close(paper["feet_slip"], torch.tensor([25.0, 25.0]))  # legged_gym's: not gated
+
+
+def test_self_collisions_count_a_contact_over_the_force_threshold():
+    terms = _walk_terms(n=3, self_contact_force=torch.tensor([0.0, 8.0, 12.0]))
+    torch.testing.assert_close(terms["self_collisions"], torch.tensor([0.0, 0.0, 1.0]))
+
+
+def test_swing_peak_grows_in_the_air_and_is_read_at_touchdown():
+    peak = torch.zeros(1, 2)
+    heights = [0.02, 0.09, 0.06, 0.01]
+    contact = [False, False, False, True]
+    read = []
+    for h, c in zip(heights, contact, strict=True):
+        c2 = torch.tensor([[c, True]])
+        down = torch.tensor([[c, False]])
+        peak, at = swing_peak_update(peak, torch.tensor([[h, 0.5]]), c2, down)
+        read.append(at[0].tolist())
+    assert read == [[0.0, 0.0]] * 3 + [[pytest.approx(0.09), 0.0]]  # the stance foot's 0.5 never counts
+    assert peak.tolist() == [[0.0, 0.0]]
 
 
 def test_posture_std_table_must_cover_every_joint():

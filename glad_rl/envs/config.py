@@ -10,7 +10,10 @@ marked with their source (legged_gym / mjlab conventions) or as our choice.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
+
+from glad_rl.envs.rewards import POSTURE_STD_WALKING, REWARD_PARAMS, RewardConfig
 
 __all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
            "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "REWARD_PARAMS", "POSTURE_STD_WALKING",
@@ -68,82 +71,51 @@ class MapConfig:
 
 @dataclass
 class CommandConfig:
-    """Velocity commands (paper): vx ~ U(0, 1.5) m/s, vy = 0, heading-controlled yaw rate in [-1, 1]."""
+    """Velocity commands. Paper: vx ~ U(0, 1.5) m/s, vy = 0, resampled every 10 s, yaw rate from a heading
+    controller clipped to [-1, 1] rad/s (every command heading-controlled).
 
-    vx_range: tuple[float, float] = (0.0, 1.5)
-    resample_s: float = 10.0
-    heading_range: tuple[float, float] = (-3.141592653589793, 3.141592653589793)
-    heading_stiffness: float = 0.5  # yaw rate = stiffness * heading error (legged_gym)
-    yaw_rate_limit: float = 1.0
-    fixed_command: tuple[float, float, float] | None = None  # eval mode: (vx, vy, yaw rate), no heading ctrl
-    standing_fraction: float = 0.0  # share of resamples that command (0, 0, 0) (mjlab: 0.1)
+    The command mix follows mjlab's ``UniformVelocityCommand`` (``mdp/velocity_command.py``), each share an
+    independent draw per resample: ``heading_fraction`` of the commands are heading-controlled (the rest get a
+    yaw rate ~ U(-yaw_rate_limit, yaw_rate_limit)); ``forward_fraction`` are forward-only (vx = max(vx, 0.3),
+    yaw rate 0 unless heading-controlled); ``standing_fraction`` are (0, 0, 0). Robots on lane tiles
+    (stepping-stone rows) are always heading-controlled along their lane.
 
-
-#: Per-joint posture std (rad) while walking, matched by substring of the joint name (first match wins):
-#: mjlab's G1 ``std_walking`` (``mjlab/tasks/velocity/config/g1/env_cfgs.py``): loose knees / hip pitch
-#: for the stride, tight hip roll / yaw, ankle roll and waist for balance, moderate arms.
-POSTURE_STD_WALKING: tuple[tuple[str, float], ...] = (
-    ("hip_pitch", 0.3), ("hip_roll", 0.15), ("hip_yaw", 0.15), ("knee", 0.35), ("ankle_pitch", 0.25),
-    ("ankle_roll", 0.1), ("waist_yaw", 0.2), ("waist_roll", 0.08), ("waist_pitch", 0.1),
-    ("shoulder_pitch", 0.15), ("shoulder_roll", 0.15), ("shoulder_yaw", 0.1), ("elbow", 0.15),
-    ("wrist", 0.3))
-
-
-@dataclass
-class RewardConfig:
-    """Weights of the standard locomotion terms; total reward = sum(weight * term) * policy_dt.
-
-    The defaults (preset ``"paper"``) follow legged_gym / unitree_rl_gym's G1 where they exist (our choice
-    otherwise). Preset ``"walk"`` (:data:`REWARD_PRESETS`) is mjlab's G1 velocity task. Terms with weight 0
-    are not computed or reported. Fields in :data:`REWARD_PARAMS` are parameters of the terms, not weights.
+    ``vx_start_max`` (None: off) is a command-range curriculum: the top of ``vx_range`` starts there and
+    widens by ``vx_widen_step`` each time the mean xy tracking error of the robots commanded within
+    ``vx_widen_step`` of the current top, over the last ``vx_widen_window_s`` s of steps, is under
+    ``vx_widen_error`` (m/s; 0.2, the walking check's target), up to ``vx_range[1]``.
     """
 
-    track_lin_vel_xy: float = 1.0
-    track_ang_vel_z: float = 0.5
-    tracking_sigma: float = 0.25  # (m/s)^2, exp(-err^2 / sigma)
-    tracking_sigma_yaw: float = 0.25  # (rad/s)^2, the yaw-rate kernel's (mjlab: 0.5)
-    lin_vel_z: float = -2.0
-    ang_vel_xy: float = -0.05
-    orientation: float = -1.0
-    upright: float = 0.0  # exp(-|gravity_xy|^2 / upright_sigma) (mjlab: 1.0)
-    upright_sigma: float = 0.2
-    posture: float = 0.0  # exp(-mean_j ((q_j - q_stand_j) / std_j)^2) (mjlab "variable_posture": 1.0)
-    posture_std_standing: float = 0.05  # rad, every joint, while the command is below posture_walk_threshold
-    posture_std_walking: tuple[tuple[str, float], ...] = POSTURE_STD_WALKING
-    posture_walk_threshold: float = 0.05  # m/s of |command xy| and rad/s of |yaw rate|
-    joint_limits: float = -5.0
-    torques: float = -1e-5
-    action_rate: float = -0.01
-    feet_air_time: float = 1.0
-    air_time_target_s: float = 0.4
-    feet_slip: float = -0.2
-    foot_clearance: float = 0.0  # sum_feet (h - target)^2 * |v_xy| while commanded to move (mjlab: -2.0)
-    foot_swing_height: float = 0.0  # sum_feet at touchdown (peak h - target)^2, moving (mjlab: -0.25)
-    foot_height_target: float = 0.1  # m of sole-site height above the terrain under it (mjlab: 0.1)
-    undesired_contacts: float = -1.0
-    termination: float = -200.0
-    alive: float = 0.15  # unitree_rl_gym G1: a per-step bonus so surviving beats the per-step penalties
-
-    def weights(self) -> dict[str, float]:
-        """Term name -> weight of every term with a nonzero weight (the parameters are left out)."""
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if f.name not in REWARD_PARAMS and getattr(self, f.name) != 0.0}
-
-
-#: RewardConfig fields that parameterise terms rather than weigh them.
-REWARD_PARAMS = frozenset({"tracking_sigma", "tracking_sigma_yaw", "upright_sigma", "posture_std_standing",
-                           "posture_std_walking", "posture_walk_threshold", "air_time_target_s",
-                           "foot_height_target"})
+    vx_range: tuple[float, float] = (0.0, 1.5)
+    resample_s: float | tuple[float, float] = 10.0  # s, or a (lo, hi) range drawn per resample (mjlab (3, 8))
+    heading_range: tuple[float, float] = (-math.pi, math.pi)
+    heading_stiffness: float = 0.5  # yaw rate = stiffness * heading error (legged_gym, mjlab)
+    yaw_rate_limit: float = 1.0  # rad/s: the heading controller's clip and the free yaw rates' range
+    fixed_command: tuple[float, float, float] | None = None  # eval mode: (vx, vy, yaw rate), no heading ctrl
+    heading_fraction: float = 1.0  # share of heading-controlled commands (mjlab: 0.3)
+    forward_fraction: float = 0.0  # share of forward-only commands (mjlab: 0.2)
+    standing_fraction: float = 0.0  # share of resamples that command (0, 0, 0) (mjlab: 0.1)
+    vx_start_max: float | None = None  # m/s, initial top of vx_range (None: no command-range curriculum)
+    vx_widen_step: float = 0.1  # m/s
+    vx_widen_error: float = 0.2  # m/s
+    vx_widen_window_s: float = 20.0  # s of policy steps (one episode) per decision
 
 
 @dataclass
 class TerminationConfig:
-    """Episode ends (paper does not list numbers; ours, legged_gym-like)."""
+    """Episode ends (the paper gives no numbers; ours, legged_gym-like).
+
+    Falls (``terminated``, ``fell``): a tilt over ``max_tilt_rad``, the pelvis under ``min_base_height``, or a
+    pelvis / torso / head terrain contact. Time-outs (``truncated``, bootstrapped by GAE): the episode's
+    length, and the base coming within ``terrain_margin`` of the layout's edge (mjlab's
+    ``out_of_terrain_bounds``, a time-out too). A diverged physics world (``nan_reset``) is terminated
+    with zero reward: its next state is a placeholder, nothing to bootstrap from.
+    """
 
     episode_length_s: float = 20.0
-    max_tilt_rad: float = 1.0  # fall: angle between base z and world z
+    max_tilt_rad: float = 1.0  # fall: angle between base z and world z (mjlab: 70 deg)
     min_base_height: float = 0.35  # fall: pelvis height above the terrain under it (m); standing 0.755
-    terrain_margin: float = 1.0  # leaving the terrain: base closer than this to the grid edge (m)
+    terrain_margin: float = 1.0  # m; the map reaches 1.0 m ahead of the base, so it stays on the grid
     max_joint_vel: float = 200.0  # exploding state: |qvel| above this (rad/s, m/s) -> nan_reset
 
 
@@ -192,6 +164,7 @@ class EnvConfig:
     init_level_max: int = 4  # initial level ~ U{0..init_level_max} (legged_gym uses 5 of 10)
     layout_types: tuple[str, ...] | None = None  # training layout: subset of the stage's terrain types
     layout_tile_size: float = 8.0  # training layout tile side (m)
+    layout_border: float = 4.0  # m of flat ground around the training layout's tiles
     layout_resolution: float = 0.025  # training layout grid spacing (m)
     # Grid spacing (m) of the layout tiles whose type allows it (stage 1: all but stepping stones; stage 2:
     # stairs, gaps, obstacles), e.g. 0.1; None: every tile at layout_resolution. See TerrainLayout.
@@ -210,29 +183,37 @@ class EnvConfig:
     critic_height_map_key: str = "critic_height_map"
 
 
+#: The walk preset's layout border (m): a robot walking straight at the top command speed (1.5 m/s) for a
+#: whole episode (20 s) from a spawn slot of an outer tile (4 m from the tile's edge) stays over 1 m (the
+#: terrain margin) inside the grid: 30 - 4 + 1 = 27 m, rounded up (slots sit on grid points).
+_WALK_BORDER = 28.0
+
 #: Named complete sets of reward, command and layout choices (overrides by field name, as
 #: :func:`make_config` takes them). ``"paper"``: the defaults above (legged_gym / unitree_rl_gym terms with a
-#: termination penalty and an alive bonus). ``"walk"``: mjlab's G1 velocity task
-#: (``mjlab/tasks/velocity/velocity_env_cfg.py``, ``config/g1/env_cfgs.py``): exp-kernel tracking 2.0 / 2.0
-#: (sigma^2 0.25 / 0.5), upright and a per-joint posture prior, foot clearance and swing height, slip, no
-#: termination penalty or alive bonus, no air-time term, 10 % standing commands and flat tiles in the
-#: curriculum layout (2 of 9 terrain columns), with one change: action rate -0.01 (legged_gym's), not
-#: mjlab's -0.1. At the initial action noise (std 1 on 29 joints, E|a_t - a_t-1|^2 = 58) -0.1 costs 5.8 per
-#: second against about 1.6 of positive terms for a falling robot, and since our terminations (pelvis
-#: height, pelvis / torso / head contact; mjlab ends only on a 70 deg tilt) let a robot end its episode,
-#: dying early paid: in a 16-env CPU run the mean episode length fell from 58 to 8 steps within 80
-#: iterations (docs/RESULTS.md). Both presets stay inside the paper's "standard locomotion rewards without
-#: handcrafted foothold rewards or terrain-specific shaping"; the actor's observations are the paper's in
-#: both (no base linear velocity).
+#: termination penalty and an alive bonus). ``"walk"``: mjlab 1.6.0's G1 velocity task
+#: (``mjlab/tasks/velocity/velocity_env_cfg.py``, ``config/g1/env_cfgs.py``), term by term in
+#: docs/ARCHITECTURE.md "Reward terms": its rewards, weights and parameters, its command mix, its 70 deg
+#: fall, flat tiles in the curriculum layout (2 of 9 terrain columns) and a border no robot walks off in an
+#: episode. Kept different: action rate -0.01 (legged_gym's), not mjlab's -0.1, which taught our robots to
+#: end their episodes early (docs/RESULTS.md); the paper's commands (vx >= 0, vy = 0, vx up to 1.5 m/s
+#: reached by a command-range curriculum from 1.0) and observations (no base linear velocity for the
+#: actor); no randomisation in stage 1 (the paper's stage 1 has perfect perception).
 ENV_PRESETS: dict[str, dict] = {
     "paper": {},
     "walk": {
-        "track_lin_vel_xy": 2.0, "track_ang_vel_z": 2.0, "tracking_sigma": 0.25, "tracking_sigma_yaw": 0.5,
-        "orientation": 0.0, "upright": 1.0, "posture": 1.0, "joint_limits": -1.0, "torques": 0.0,
-        "action_rate": -0.01, "feet_air_time": 0.0, "feet_slip": -0.1, "foot_clearance": -2.0,
-        "foot_swing_height": -0.25, "termination": 0.0, "alive": 0.0, "standing_fraction": 0.1,
+        "track_lin_vel_xy": 0.0, "track_ang_vel_z": 0.0, "track_lin_vel": 2.0, "track_ang_vel": 2.0,
+        "tracking_sigma": 0.25, "tracking_sigma_yaw": 0.5, "lin_vel_z": 0.0, "ang_vel_xy": 0.0,
+        "orientation": 0.0, "upright": 1.0, "posture": 1.0, "body_ang_vel": -0.05, "angular_momentum": -0.02,
+        "joint_limits": -1.0, "joint_soft_limit_factor": 0.9, "torques": 0.0, "action_rate": -0.01,
+        "feet_air_time": 0.0, "feet_slip": -0.1, "slip_command_threshold": 0.05, "foot_clearance": -2.0,
+        "foot_swing_height": -0.25, "soft_landing": -1e-5, "self_collisions": -4.0,
+        "undesired_contacts": 0.0, "termination": 0.0, "alive": 0.0,
+        "heading_fraction": 0.3, "forward_fraction": 0.2, "standing_fraction": 0.1, "resample_s": (3.0, 8.0),
+        "yaw_rate_limit": 0.5, "vx_start_max": 1.0,
+        "max_tilt_rad": math.radians(70.0),
         "layout_types": ("flat", "flat", "stairs_up", "stairs_down", "random_grid", "random_rough", "slopes",
                          "stepping_stones", "gaps"),
+        "layout_border": _WALK_BORDER,
     },
 }
 

@@ -21,7 +21,7 @@ from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, EnvConfig, make_config
 from glad_rl.envs.elevation_map import ElevationMap
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
-from glad_rl.envs.rewards import RewardInputs, compute_reward_terms, posture_std_walking
+from glad_rl.envs.rewards import RewardFunction, RewardInputs, swing_peak_update
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
 from glad_rl.envs.scene import TerrainScene, make_scene
@@ -30,6 +30,10 @@ from glad_rl.envs.threads import single_threaded_torch
 __all__ = ["G1LocomotionEnv", "make_env"]
 
 _SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
+#: (6, 2) m: where a foot's terrain height is read around its sole site (mjlab's foot height scan: a 3 cm
+#: ring of 6 rays, the height above the highest hit).
+_FOOT_RING = torch.stack([0.03 * torch.tensor([math.cos(a), math.sin(a)])
+                          for a in (k * math.pi / 3 for k in range(6))])
 
 
 class G1LocomotionEnv(EnvBase):
@@ -48,8 +52,10 @@ class G1LocomotionEnv(EnvBase):
     Info keys: ``("reward_terms", name)`` (N, 1) weighted per-term rewards; ``terrain_level`` (N,) int64;
     ``base_pos_w`` (N, 3); ``base_yaw`` (N,) rad, the heading the map is aligned with; ``foot_pos_w``
     (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
-    bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3);
-    ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the command asked.
+    bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3); ``command_vx_max``
+    (N,) m/s, the top of the vx range now (the command-range curriculum); ``episode_distance`` (N,) m walked
+    (xy) since spawn; ``commanded_distance`` (N,) m the command asked. ``terminated``: falls and diverged
+    worlds; ``truncated``: the time limit and leaving the layout (``TerminationConfig``).
     On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
     level of the envs being reset.
 
@@ -75,12 +81,10 @@ class G1LocomotionEnv(EnvBase):
         self._kp, self._kd = kp, kd
         jids = [model.joint(j).id for j in g1.JOINT_NAMES]
         self._torque_limit = torch.as_tensor(model.jnt_actfrcrange[jids, 1], **f32)
-        self._q_low = torch.as_tensor(model.jnt_range[jids, 0], **f32)
-        self._q_high = torch.as_tensor(model.jnt_range[jids, 1], **f32)
+        self._joint_range = torch.as_tensor(model.jnt_range[jids], **f32)
         self._nv = model.nv
         self._qpos0 = torch.as_tensor(model.qpos0, **f32)
-        self._posture_std = torch.as_tensor(
-            posture_std_walking(g1.JOINT_NAMES, cfg.rewards.posture_std_walking), **f32)
+        self._foot_ring = _FOOT_RING.to(dev)
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
         if cfg.compile_math:
@@ -93,7 +97,8 @@ class G1LocomotionEnv(EnvBase):
             self._respawn_math = torch.compile(self._respawn_math, dynamic=False, options=options)
         self.commands = VelocityCommand(cfg.commands, n, dev)
         self.randomizer = Randomizer(cfg.randomization, backend, dt=self.dt)
-        self.reward_weights = cfg.rewards.weights()
+        self.rewards = RewardFunction(cfg.rewards, g1.JOINT_NAMES, dev)
+        self.reward_weights = self.rewards.weights
         self._term_scale = torch.tensor([w * self.dt for w in self.reward_weights.values()], **f32)
 
         nj = g1.NUM_JOINTS
@@ -140,6 +145,7 @@ class G1LocomotionEnv(EnvBase):
              "fell": Categorical(2, **flag),
              "nan_reset": Categorical(2, **flag),
              "command": Unbounded((n, 3), device=dev),
+             "command_vx_max": Unbounded(bshape, device=dev),
              "episode_distance": Unbounded(bshape, device=dev),
              "commanded_distance": Unbounded(bshape, device=dev)},
             shape=bshape, device=dev)
@@ -154,14 +160,17 @@ class G1LocomotionEnv(EnvBase):
     # -- run state (torchrl's pattern: ``state_dict()`` carries it, as ``VecNorm``'s statistics) ----------
     def get_extra_state(self) -> dict[str, torch.Tensor]:
         """What a resumed run needs of the env, as host tensors: ``generator`` (the state of the generator
-        of spawns, commands, noise and randomisation) and ``levels`` (N,) int64, each env's terrain level.
+        of spawns, commands, noise and randomisation), ``levels`` (N,) int64, each env's terrain level, and
+        ``commands``, the command-range curriculum's state (:meth:`VelocityCommand.state_dict`).
 
         Physics, commands and episode timers are not in it: a resumed run starts fresh episodes.
         """
-        return {"generator": self._gen.get_state(), "levels": self.levels.detach().cpu().clone()}
+        return {"generator": self._gen.get_state(), "levels": self.levels.detach().cpu().clone(),
+                "commands": self.commands.state_dict()}
 
     def set_extra_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore :meth:`get_extra_state`; ValueError when the levels do not fit this env."""
+        """Restore :meth:`get_extra_state` (a state from before ``commands`` existed keeps the configured
+        start); ValueError when the levels do not fit this env."""
         levels = state["levels"]
         if tuple(levels.shape) != (self.num_envs,):
             raise ValueError(f"saved terrain levels have shape {tuple(levels.shape)}, this env has "
@@ -169,6 +178,8 @@ class G1LocomotionEnv(EnvBase):
         self._check_levels(levels, "saved terrain levels")
         self._gen.set_state(state["generator"])
         self.levels = levels.to(self.device, torch.long)
+        if "commands" in state:
+            self.commands.load_state_dict(state["commands"])
 
     def _check_levels(self, levels: torch.Tensor, what: str) -> None:
         """ValueError naming ``what`` unless every level is in [0, num_levels) (a host read)."""
@@ -186,12 +197,17 @@ class G1LocomotionEnv(EnvBase):
         n, lay = self.num_envs, self._layout
         quat = qpos[:, 3:7]
         feet = sens[:, lay.feet_contact].view(n, 2, 4)
+        self_contact = sens[:, lay.self_contact]
         return {
             "base_pos_w": qpos[:, :3], "quat": quat, "yaw": yaw_from_quat(quat),
             "lin_vel_b": quat_rotate_inverse(quat, qvel[:, :3]), "ang_vel_b": qvel[:, 3:6],
             "gravity_b": gravity_in_base(quat),
             "q": qpos[:, 7:], "qd": qvel[:, 6:],
-            "contact": feet[..., 0] > 0.5,
+            "contact": feet[..., 0] > 0.5, "feet_force": feet[..., 1:],
+            "torso_gravity_b": gravity_in_base(sens[:, lay.torso_quat]),
+            "torso_ang_vel_w": sens[:, lay.torso_angvel], "angular_momentum": sens[:, lay.angmom],
+            "self_contact_force": torch.where(self_contact[:, 0] > 0.5, self_contact[:, 1:].norm(dim=-1),
+                                              0.0),
             "foot_pos_w": sens[:, lay.feet_pos].view(n, 2, 3),
             "foot_vel_w": sens[:, lay.feet_linvel].view(n, 2, 3),
             "undesired_count": (sens[:, lay.undesired_contact] > 0.5).sum(-1).float(),
@@ -356,7 +372,7 @@ class G1LocomotionEnv(EnvBase):
         set and zero reward; their other outputs are computed from the model's default state instead,
         finite placeholders (the caller respawns them).
         """
-        cfg, tc = self.cfg, self.cfg.terminations
+        tc = self.cfg.terminations
         # amax propagates NaN, which fails the <=; a row sum is non-finite iff an entry is (or overflows).
         bad = ~((qvel.abs().amax(-1) <= tc.max_joint_vel) & torch.isfinite(qpos.sum(-1)))
         if diverged is not None:
@@ -374,10 +390,9 @@ class G1LocomotionEnv(EnvBase):
         self.air_time = torch.where(contact, 0.0, self.air_time)
         self.feet_contact = contact
         foot = s["foot_pos_w"]
-        foot_height = foot[..., 2] - self.scene.sampler.sample(foot[..., :2])
-        peak = torch.maximum(self.swing_peak, foot_height)
-        swing_peak = torch.where(touchdown, peak, 0.0)
-        self.swing_peak = torch.where(contact, 0.0, peak)
+        ring = self.scene.sampler.sample(foot[..., None, :2] + self._foot_ring)  # (N, 2, 6)
+        foot_height = foot[..., 2] - ring.amax(-1)
+        self.swing_peak, swing_peak = swing_peak_update(self.swing_peak, foot_height, contact, touchdown)
 
         base = s["base_pos_w"]
         height = base[:, 2] - self.scene.sampler.sample(base[:, :2])
@@ -389,26 +404,29 @@ class G1LocomotionEnv(EnvBase):
             mg = tc.terrain_margin
             bx, by = base[:, 0], base[:, 1]
             off = (bx < x0 + mg) | (bx > x1 - mg) | (by < y0 + mg) | (by > y1 - mg)
-        terminated = fell | off | bad
+        terminated = fell | bad
         self.episode_step = self.episode_step + 1
-        truncated = (self.episode_step >= self.max_episode_steps) & ~terminated
+        truncated = ((self.episode_step >= self.max_episode_steps) | off) & ~terminated
 
         cmd = self.commands.command
         self.commanded_distance = self.commanded_distance + cmd[:, :2].norm(dim=-1) * self.dt
         q_err = target - s["q"]
         torques = (self._kp * q_err - self._kd * s["qd"]).clamp(-self._torque_limit, self._torque_limit)
-        terms = compute_reward_terms(RewardInputs(
-            lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"], command=cmd,
-            joint_pos=s["q"], joint_limits_low=self._q_low, joint_limits_high=self._q_high,
-            joint_pos_stand=self._stand_q, posture_std_walking=self._posture_std, torques=torques,
-            action=action, prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
-            air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], foot_height=foot_height,
-            swing_peak=swing_peak, undesired_count=s["undesired_count"], terminated=terminated), cfg.rewards)
+        terms = self.rewards(RewardInputs(
+            lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"],
+            torso_gravity_b=s["torso_gravity_b"], torso_ang_vel_w=s["torso_ang_vel_w"],
+            angular_momentum=s["angular_momentum"], command=cmd, joint_pos=s["q"],
+            joint_range=self._joint_range, joint_pos_stand=self._stand_q, torques=torques, action=action,
+            prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
+            air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], feet_force=s["feet_force"],
+            foot_height=foot_height, swing_peak=swing_peak, self_contact_force=s["self_contact_force"],
+            undesired_count=s["undesired_count"], terminated=terminated))
         # (T, N) weighted terms, zero for envs that were respawned after diverging.
         stacked = torch.stack([terms[k] for k in self.reward_weights]) * self._term_scale[:, None] * ~bad
         weighted = dict(zip(self.reward_weights, stacked.unbind(0), strict=True))
 
         self.prev_action = action
+        self.commands.track(s["lin_vel_b"], self.dt)
         self.commands.update(s["yaw"], self.dt, draws["command"])
         out = self._outputs(s, weighted, touchdown=touchdown, fell=fell[:, None], nan=bad[:, None],
                             draws=draws)
@@ -441,6 +459,7 @@ class G1LocomotionEnv(EnvBase):
             "foot_contact": s["contact"], "touchdown": touchdown,
             "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,
             "command": self.commands.command.clone(),
+            "command_vx_max": self.commands.vx_max.expand(self.num_envs).clone(),
             "episode_distance": (s["base_pos_w"][:, :2] - self.spawn_xy).norm(dim=-1),
             "commanded_distance": self.commanded_distance.clone()})
         return out

@@ -79,6 +79,7 @@ def make_scene(terrain, cfg: EnvConfig, seed: int, device: torch.device) -> Terr
 
         layout = TerrainLayout(cfg.stage, seed, num_levels=cfg.num_levels, types=cfg.layout_types,
                                tile_size=cfg.layout_tile_size, resolution=cfg.layout_resolution,
+                               border=cfg.layout_border,
                                coarse_resolution=cfg.layout_coarse_resolution, split=cfg.layout_split)
         return TerrainScene(layout.grid, layout.tile_origins, layout.tile_size, device,
                             directional=layout.directional, hfields=layout.hfields)

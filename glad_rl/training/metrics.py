@@ -44,8 +44,9 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
     finished in this rollout, NaN if none did), ``fall_rate`` (finished episodes that ended in
     a fall), ``reward_per_step``, ``reward_terms/<name>`` (mean per step), ``terrain_level``
     (mean), ``nan_resets`` (count), ``episodes_finished``, ``obs_abs_max`` (for the NaN guard; NaN
-    reads as inf), each entry of ``counts`` (scalar tensors, summed) and, when the batch holds the
-    critic's base velocities and the commands, the tracking errors ``lin_vel_error`` (mean
+    reads as inf), ``command_vx_max`` (the top of the vx range, when the env reports it), each
+    entry of ``counts`` (scalar tensors, summed) and, when the batch holds the critic's base
+    velocities and the commands, the tracking errors ``lin_vel_error`` (mean
     ``|v_xy - cmd_xy|``, m/s, base frame) and ``yaw_rate_error`` (mean ``|w_z - cmd_yaw|``, rad/s).
 
     With ``dist`` (a data-parallel run, every rank with the same N and T) every statistic is over all
@@ -78,15 +79,16 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
     if terms is not None:
         for name, value in terms.items():
             means[f"reward_terms/{name}"] = value.float().mean()
-    for key, name in (("terrain_level", "terrain_level"), ("nan_reset", "nan_resets")):
+    for key, name in (("terrain_level", "terrain_level"), ("command_vx_max", "command_vx_max"),
+                      ("nan_reset", "nan_resets")):
         value = batch.get(key, None)
         if value is None:
             value = nxt.get(key, None)
         if value is not None:
-            if name == "terrain_level":
-                means[name] = value.float().mean()
-            else:
+            if name == "nan_resets":
                 sums[name] = value.float().sum()
+            else:
+                means[name] = value.float().mean()
     if "terrain_level" not in means:
         means["terrain_level"] = torch.zeros((), device=reward.device)
     means.update(tracking_errors(nxt))

@@ -62,6 +62,7 @@ STAND_BASE_HEIGHT = float(STAND_QPOS[2])
 
 TERRAIN_GEOM = "terrain"
 TORSO_BODY = "torso_link"
+_ROOT_BODY = "pelvis"
 _FEET_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 _FOOT_SITES = ("left_foot", "right_foot")
 FEET_CONTACT_GEOMS = tuple(f"{s}_foot{i}_collision" for s in ("left", "right") for i in (1, 2, 3))
@@ -116,6 +117,11 @@ class SensorLayout:
         feet_linvel: (2, 3) world linear velocity of the foot sites (m/s).
         undesired_contact: (len(UNDESIRED_CONTACT_GEOMS),) number of contacts per geom.
         fatal_contact: (len(FATAL_CONTACT_GEOMS),) number of contacts per geom.
+        torso_quat: (4,) world orientation (wxyz) of ``torso_link``.
+        torso_angvel: (3,) world angular velocity of ``torso_link`` (rad/s).
+        angmom: (3,) whole-robot angular momentum about its centre of mass (kg m^2/s, world; mjlab's
+            ``root_angmom``: Menagerie's ``subtreeangmom`` of the pelvis).
+        self_contact: (4,) [number of robot-robot contacts, force (N, contact frame) of the strongest one].
     """
 
     feet_contact: slice
@@ -123,6 +129,10 @@ class SensorLayout:
     feet_linvel: slice
     undesired_contact: slice
     fatal_contact: slice
+    torso_quat: slice
+    torso_angvel: slice
+    angmom: slice
+    self_contact: slice
 
     @classmethod
     def from_model(cls, model: mujoco.MjModel) -> SensorLayout:
@@ -131,10 +141,16 @@ class SensorLayout:
             last = model.sensor(f"{prefix}{count - 1}")
             return slice(int(first.adr[0]), int(last.adr[0] + last.dim[0]))
 
+        def one(name: str) -> slice:
+            sensor = model.sensor(name)
+            return slice(int(sensor.adr[0]), int(sensor.adr[0] + sensor.dim[0]))
+
         return cls(feet_contact=span("feet_contact_", 2), feet_pos=span("feet_pos_", 2),
                    feet_linvel=span("feet_linvel_", 2),
                    undesired_contact=span("undesired_contact_", len(UNDESIRED_CONTACT_GEOMS)),
-                   fatal_contact=span("fatal_contact_", len(FATAL_CONTACT_GEOMS)))
+                   fatal_contact=span("fatal_contact_", len(FATAL_CONTACT_GEOMS)),
+                   torso_quat=one("torso_quat"), torso_angvel=one("torso_angvel"), angmom=one("angmom"),
+                   self_contact=one("self_contact"))
 
 
 def _armatures(model: mujoco.MjModel) -> np.ndarray:
@@ -175,6 +191,14 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
         for i, name in enumerate(geoms):
             spec.add_sensor(name=f"{prefix}{i}", type=contact, objtype=geom, objname=name,
                             reftype=terrain, refname="world", intprm=[1, 0, 1])
+    s = mujoco.mjtSensor
+    spec.add_sensor(name="torso_quat", type=s.mjSENS_FRAMEQUAT, objtype=xbody, objname=TORSO_BODY)
+    spec.add_sensor(name="torso_angvel", type=s.mjSENS_FRAMEANGVEL, objtype=xbody, objname=TORSO_BODY)
+    spec.add_sensor(name="angmom", type=s.mjSENS_SUBTREEANGMOM, objtype=mujoco.mjtObj.mjOBJ_BODY,
+                    objname=_ROOT_BODY)
+    # Robot-robot contacts: both sides the pelvis subtree (the whole robot); reduce 2 = the strongest one.
+    spec.add_sensor(name="self_contact", type=contact, objtype=xbody, objname=_ROOT_BODY, reftype=xbody,
+                    refname=_ROOT_BODY, intprm=[1 | 2, 2, 1])
 
 
 def _set_pd_gains(model: mujoco.MjModel, natural_freq_hz: float) -> None:

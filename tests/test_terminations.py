@@ -1,0 +1,92 @@
+"""Which episode ends are falls (terminated) and which are time-outs (truncated, bootstrapped by GAE)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from tensordict.nn import TensorDictModule
+from torchrl.objectives.value import GAE
+
+from glad_rl.envs import make_env
+from glad_rl.envs.config import make_config
+from glad_rl.envs.robots import g1
+from glad_rl.envs.scene import make_scene
+from glad_rl.envs.terrain import HeightGrid
+from glad_rl.training.config import PPOConfig
+
+
+def _edge_env(**kw):
+    """A robot on a flat 6 m x 6 m grid (walkable to 1 m of its edge), standing at rest."""
+    grid = HeightGrid(np.zeros((121, 121)), 0.05, origin=(-3.0, -3.0))
+    env = make_env(num_envs=2, terrain=grid, seed=0, init_joint_noise=0.0, **kw)
+    return env, env.reset()
+
+
+def _place(env, x: float, tilt: float = 0.0) -> None:
+    qpos = torch.as_tensor(g1.STAND_QPOS, dtype=torch.float32).repeat(2, 1)
+    qpos[:, 0] = x
+    qpos[:, 3:7] = torch.tensor([math.cos(tilt / 2), math.sin(tilt / 2), 0.0, 0.0])
+    env.backend.set_state(torch.ones(2, dtype=torch.bool), qpos, torch.zeros(2, env.backend.model.nv))
+
+
+def _step(env, td):
+    td["action"] = torch.zeros(2, g1.NUM_JOINTS)
+    return env.step(td)["next"]
+
+
+def test_leaving_the_terrain_is_a_time_out_not_a_fall():
+    env, td = _edge_env()
+    _place(env, x=2.5)  # 0.5 m from the edge, inside the 1 m margin
+    nxt = _step(env, td)
+    assert nxt["truncated"].all() and nxt["done"].all()
+    assert not nxt["terminated"].any() and not nxt["fell"].any()
+
+
+def test_a_tilted_robot_is_a_fall_and_the_walk_preset_tilts_to_mjlabs_70_degrees():
+    env, td = _edge_env()
+    _place(env, x=0.0, tilt=math.radians(65))
+    nxt = _step(env, td)
+    assert nxt["terminated"].all() and nxt["fell"].all() and not nxt["truncated"].any()
+    env, td = _edge_env(preset="walk")
+    _place(env, x=0.0, tilt=math.radians(65))
+    nxt = _step(env, td)
+    assert not nxt["fell"].any()  # under 70 deg and still high enough: not yet a fall
+
+
+def test_the_time_limit_is_a_time_out():
+    env, td = _edge_env(episode_length_s=0.02)
+    nxt = _step(env, td)
+    assert nxt["truncated"].all() and not nxt["terminated"].any()
+
+
+def test_gae_bootstraps_the_value_where_an_episode_leaves_the_terrain():
+    env, td = _edge_env()
+    _place(env, x=2.5)
+    step = env.step(td.set("action", torch.zeros(2, g1.NUM_JOINTS)))
+    value = torch.nn.Linear(99, 1)
+    torch.nn.init.zeros_(value.weight)
+    torch.nn.init.constant_(value.bias, 1.0)  # V = 1 everywhere
+    p = PPOConfig()
+    gae = GAE(gamma=p.gamma, lmbda=p.lmbda, value_network=TensorDictModule(value, ["critic_proprio"], ["v"]),
+              average_gae=False)
+    gae.set_keys(value="v")
+    batch = step.unsqueeze(-1)  # (N, T=1)
+    out = gae(batch.clone())
+    r = batch["next", "reward"]
+    torch.testing.assert_close(out["advantage"], r + p.gamma * 1.0 - 1.0)  # bootstrapped from V(next)
+    fell = batch.clone()
+    fell["next", "terminated"] = torch.ones_like(fell["next", "terminated"])
+    torch.testing.assert_close(gae(fell)["advantage"], r - 1.0)  # a fall: no bootstrap
+
+
+def test_walk_layout_border_outlasts_an_episode_at_the_top_speed():
+    cfg = make_config(1, preset="walk")
+    scene = make_scene(None, cfg, seed=0, device=torch.device("cpu"))
+    x0, x1, y0, y1 = scene.bounds
+    slots = scene.tile_origins.reshape(-1, 2)
+    reach = cfg.commands.vx_range[1] * cfg.terminations.episode_length_s + cfg.terminations.terrain_margin
+    # The nearest edge of every spawn slot lies beyond a straight walk at 1.5 m/s for 20 s.
+    gap = torch.stack((slots[:, 0] - x0, x1 - slots[:, 0], slots[:, 1] - y0, y1 - slots[:, 1]), -1)
+    assert gap.min().item() >= reach - 1e-4
