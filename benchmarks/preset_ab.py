@@ -1,0 +1,125 @@
+"""One preset at two revisions of the code: same command, same seeds, the per-term rewards, episode length,
+fall rate and tracking error side by side (and their curves overlaid).
+
+    python benchmarks/preset_ab.py --old 9f8dd68 --seeds 1 2 --iterations 200 --num-envs 16 --out runs/ab_walk
+
+Each run is ``recipes/ppo_glad.py --preset PRESET --terrain flat`` in a subprocess, the old one with a git
+worktree of ``--old`` first on ``PYTHONPATH``. Writes ``ab.json`` (means over the last ``--last``
+iterations of every logged scalar and reward term, per run) and ``ab.png`` under ``--out``, and prints a
+Markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CURVES = ("episode_length", "fall_rate", "lin_vel_error", "reward_per_step")
+
+
+def read_scalars(run: Path) -> dict[str, dict[int, float]]:
+    """Logged scalar name (reward terms as ``reward_terms/<name>``) -> {iteration: value}."""
+    out = {}
+    base = run / "logs" / "scalars"
+    for path in base.rglob("*.csv"):
+        values = {}
+        with path.open() as f:
+            for row in csv.reader(f):
+                try:
+                    values[int(float(row[0]))] = float(row[1])
+                except (ValueError, IndexError):
+                    continue
+        out[str(path.relative_to(base).with_suffix(""))] = values
+    return out
+
+
+def tail_mean(values: dict[int, float], last: int) -> float:
+    steps = sorted(values)[-last:]
+    finite = [values[s] for s in steps if math.isfinite(values[s])]
+    return statistics.fmean(finite) if finite else math.nan
+
+
+def train(tree: Path, seed: int, out: Path, args: argparse.Namespace) -> None:
+    env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
+           "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, str(tree / "recipes" / "ppo_glad.py"), "--preset", args.preset,
+           "--terrain", "flat", "--num-envs", str(args.num_envs), "--iterations", str(args.iterations),
+           "--seed", str(seed), "--checkpoint-every", str(10**6), "--out", str(out), "--no-progress"]
+    print(" ".join(cmd), flush=True)
+    subprocess.run(cmd, env=env, check=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--old", required=True, help="git revision of the old code")
+    p.add_argument("--new", default=None, help="git revision of the new code (default: this working tree)")
+    p.add_argument("--preset", default="walk")
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--iterations", type=int, default=200)
+    p.add_argument("--num-envs", type=int, default=16)
+    p.add_argument("--last", type=int, default=50, help="iterations the table averages over")
+    p.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, dict[str, float]] = {}
+    curves: dict[str, dict[str, dict[int, float]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"old": Path(tmp) / "old", "new": Path(tmp) / "new" if args.new else ROOT}
+        for label, rev in (("old", args.old), ("new", args.new)):
+            if rev is not None:
+                add = ["git", "-C", str(ROOT), "worktree", "add", "-q", "--detach", str(trees[label]), rev]
+                subprocess.run(add, check=True)
+        try:
+            for label, tree in trees.items():
+                for seed in args.seeds:
+                    name = f"{label}_s{seed}"
+                    run = args.out / name
+                    if not (run / "checkpoints" / "last.pt").is_file():
+                        train(tree, seed, run, args)
+                    scalars = read_scalars(run)
+                    curves[name] = {k: scalars[k] for k in CURVES if k in scalars}
+                    results[name] = {k: tail_mean(v, args.last) for k, v in sorted(scalars.items())}
+        finally:
+            for tree in trees.values():
+                if tree != ROOT:
+                    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                                   check=False)
+    (args.out / "ab.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
+                                                   "last_means": results}, indent=2))
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.2))
+    for ax, key in zip(axes, CURVES, strict=True):
+        for name, c in curves.items():
+            pts = sorted((s, v) for s, v in c.get(key, {}).items() if math.isfinite(v))
+            if pts:
+                ax.plot(*zip(*pts, strict=True), lw=1, ls="-" if name.startswith("new") else "--", label=name)
+        ax.set_title(key.replace("_", " "))
+        ax.set_xlabel("PPO iteration")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(args.out / "ab.png", dpi=110)
+    keys = sorted({k for r in results.values() for k in r if k in CURVES or k.startswith("reward_terms")})
+    print(f"| scalar (mean of the last {args.last} iterations) | " + " | ".join(results) + " |")
+    print("|---|" + "---:|" * len(results))
+    for key in keys:
+        cells = [f"{results[n][key]:.4g}" if key in results[n] else "–" for n in results]
+        print(f"| {key} | " + " | ".join(cells) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
