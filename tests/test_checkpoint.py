@@ -43,7 +43,7 @@ def test_checkpoint_loads_with_weights_only(trained):
     (rank,) = state["rank_states"]
     assert set(rank["rng"]) == {"torch", "minibatch"}
     (env,) = rank["env"]  # flat ground: the base env alone, no curriculum transform
-    assert set(env["_extra_state"]) == {"generator", "levels"}
+    assert set(env["_extra_state"]) == {"generator", "levels", "commands"}
 
 
 def test_other_encoder_is_rejected(trained):

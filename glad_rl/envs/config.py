@@ -12,8 +12,10 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-from glad_rl.envs.rewards import POSTURE_STD_WALKING, REWARD_PARAMS, RewardConfig
+if TYPE_CHECKING:  # loaded on first use by __getattr__ below
+    from glad_rl.envs.rewards import POSTURE_STD_WALKING, REWARD_PARAMS, RewardConfig
 
 __all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
            "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "REWARD_PARAMS", "POSTURE_STD_WALKING",
@@ -156,7 +158,7 @@ class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     map: MapConfig = field(default_factory=MapConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)
-    rewards: RewardConfig = field(default_factory=RewardConfig)
+    rewards: RewardConfig = field(default_factory=lambda: __getattr__("RewardConfig")())
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     action_clip: float = 3.0  # actions clipped to [-clip, clip] policy units before scaling
@@ -216,6 +218,16 @@ ENV_PRESETS: dict[str, dict] = {
         "layout_border": _WALK_BORDER,
     },
 }
+
+
+def __getattr__(name: str):
+    """``RewardConfig``, ``REWARD_PARAMS``, ``POSTURE_STD_WALKING``: from ``glad_rl.envs.rewards`` on first
+    use (PEP 562), since the terms that declare them import torch and this module must not (``--help``)."""
+    if name in ("RewardConfig", "REWARD_PARAMS", "POSTURE_STD_WALKING"):
+        from glad_rl.envs import rewards
+
+        return getattr(rewards, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def make_config(stage: int = 1, preset: str = "paper", **overrides) -> EnvConfig:
