@@ -19,7 +19,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.collectors import RolloutCollector, make_torchrl_collector
 from glad_rl.envs import make_env
-from glad_rl.modules import make_actor_critic
+from glad_rl.training.build import g1_actor_critic
 
 
 def _sync(device: torch.device) -> None:
@@ -52,7 +52,7 @@ def main() -> None:
     env = make_env(backend=args.backend, num_envs=args.num_envs, terrain=args.terrain, device=args.device,
                    seed=0)
     dev, T = env.device, args.steps_per_env
-    actor, _ = make_actor_critic("glad", device=dev)
+    actor, _ = g1_actor_critic("glad", device=dev)
 
     lean = RolloutCollector(env, actor, T)
     collector = make_torchrl_collector(env, actor, T)

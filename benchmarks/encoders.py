@@ -27,7 +27,8 @@ from pathlib import Path
 
 import torch
 
-from glad_rl.modules import ENCODERS, make_actor_critic
+from glad_rl.modules import ENCODERS
+from glad_rl.training.build import g1_actor_critic
 
 VARIANTS = ("fp32", "bf16", "bf16_cl", "bf16_cl_compile")
 AME_CNN = {"stride": 1, "convolve_coordinates": False}
@@ -37,7 +38,7 @@ BENCH_ENCODERS = [*ENCODERS, "ame@ame_cnn", "ame_gc@ame_cnn"]
 
 def _build(name, device):
     base, _, cnn = name.partition("@")
-    return make_actor_critic(base, device=device, **(AME_CNN if cnn else {}))
+    return g1_actor_critic(base, device=device, **(AME_CNN if cnn else {}))
 
 
 def _sync(device: torch.device) -> None:

@@ -27,7 +27,7 @@ from torchrl.envs import EnvBase
 
 from glad_rl.collectors import RolloutCollector, TorchRLRollouts
 from glad_rl.envs import make_env
-from glad_rl.modules import make_actor_critic
+from glad_rl.training.build import g1_actor_critic
 from glad_rl.training.normalizer import RunningObsNorm
 
 READS = ("__bool__", "item", "tolist", "__int__", "__float__", "nonzero")
@@ -67,7 +67,7 @@ def count(path: str, num_envs: int, steps: int, counter: ReadCounter) -> dict:
     if generic:
         env.step_and_maybe_reset = functools.partial(EnvBase.step_and_maybe_reset, env)
     norm = RunningObsNorm(["proprio"], ["proprio_normalized"], [(96,)])
-    actor, _ = make_actor_critic("glad", proprio_key="proprio_normalized")
+    actor, _ = g1_actor_critic("glad", proprio_key="proprio_normalized")
     policy = ProbabilisticTensorDictSequential(norm, *actor.module, return_composite=False)
     collector = (RolloutCollector(env, policy, steps) if collector_name == "lean"
                  else TorchRLRollouts(env, policy, steps))

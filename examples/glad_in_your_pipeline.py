@@ -6,7 +6,7 @@ that runs along a corridor strewn with Gaussian bumps; its observation carries a
 keys: ``("agent", "observation")`` (3,) = (vx, vy, y) and ``("agent", "height_scan")`` (17, 11, 3) =
 base-frame xyz of scan points 0.1 m apart. GLAD plugs in by tensordict keys and map layout only::
 
-    encoder = GLADEncoder(proprio_dim=3, map_shape=(17, 11), resolution=0.1, map_center_xy=(0.4, 0.0), k=16)
+    encoder = GLADEncoder(proprio_dim=3, map_geometry=MapGeometry((17, 11), 0.1, (0.4, 0.0)), k=16)
     terrain_encoder_module(encoder, map_key=SCAN_KEY, proprio_key=OBS_KEY, out_key=EMBEDDING_KEY)
 
 Everything else is stock torchrl: ``TransformedEnv`` (RewardSum, StepCounter), ``ProbabilisticActor`` with
@@ -44,7 +44,13 @@ from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from glad_rl.modules import GLADEncoder, replay_gumbel_noise, terrain_encoder_module, update_batchnorm_stats
+from glad_rl.modules import (
+    GLADEncoder,
+    MapGeometry,
+    replay_gumbel_noise,
+    terrain_encoder_module,
+    update_batchnorm_stats,
+)
 
 OBS_KEY = ("agent", "observation")
 SCAN_KEY = ("agent", "height_scan")
@@ -154,9 +160,9 @@ def make_ppo_models(proof_env: EnvBase, seed: int = 0) -> tuple[ProbabilisticAct
     action_spec = proof_env.action_spec_unbatched
     with torch.random.fork_rng(devices=[]):  # seeded parameter init, global RNG untouched
         torch.manual_seed(seed)
-        encoder = GLADEncoder(obs_dim, map_shape=BumpyCorridorEnv.scan_shape,
-                              resolution=BumpyCorridorEnv.scan_resolution,
-                              map_center_xy=BumpyCorridorEnv.scan_center_xy, k=16, seed=seed)
+        scan = MapGeometry(BumpyCorridorEnv.scan_shape, BumpyCorridorEnv.scan_resolution,
+                           BumpyCorridorEnv.scan_center_xy)
+        encoder = GLADEncoder(obs_dim, scan, k=16, seed=seed)
         # The critic shares the CNN and attention, owns its proprio projection and selects by hard top-K
         # (no Gumbel noise: GAE runs the critic under vmap, and the value must not be random).
         critic_encoder = encoder.with_proprio_dim(obs_dim, gumbel=False)

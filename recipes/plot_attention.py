@@ -63,9 +63,9 @@ def load_module(args):
         module = load_policy(args.checkpoint, device=args.device)
         label = load_checkpoint(args.checkpoint)["encoder"]
     else:
-        from glad_rl.modules import make_actor_critic
+        from glad_rl.training.build import g1_actor_critic
 
-        module, _ = make_actor_critic(args.encoder, seed=args.seed, device=args.device)
+        module, _ = g1_actor_critic(args.encoder, seed=args.seed, device=args.device)
         label = f"{args.encoder} (untrained)"
     probe = AttentionProbe(module)
     if args.k is not None:

@@ -8,14 +8,21 @@ from torchrl.data import Composite, Unbounded
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from glad_rl.envs.config import MapConfig
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
+from glad_rl.envs.robots.g1 import NUM_JOINTS
 from glad_rl.modules import (
     ENCODERS,
     GLADEncoder,
+    MapGeometry,
     make_actor_critic,
     replay_gumbel_noise,
     terrain_encoder_module,
     update_batchnorm_stats,
 )
+
+#: The G1 env's sizes, from their owners: actor / critic proprio, one action per joint, the map.
+G1 = (PROPRIO_DIM, CRITIC_PROPRIO_DIM, NUM_JOINTS, MapConfig())
 
 
 def _obs(batch, seed=0, map_shape=(33, 21), actor_dim=96, critic_dim=99):
@@ -33,7 +40,7 @@ def _obs(batch, seed=0, map_shape=(33, 21), actor_dim=96, critic_dim=99):
 
 @pytest.mark.parametrize("name", sorted(ENCODERS))
 def test_actor_and_critic_write_their_keys(name):
-    actor, critic = make_actor_critic(name)
+    actor, critic = make_actor_critic(name, *G1)
     td = _obs((2, 3))
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         actor(td)
@@ -46,7 +53,7 @@ def test_actor_and_critic_write_their_keys(name):
 
 
 def test_actor_and_critic_share_the_terrain_modules_but_not_the_projection():
-    actor, critic = make_actor_critic("glad")
+    actor, critic = make_actor_critic("glad", *G1)
     actor_params = {id(p) for p in actor.parameters()}
     enc = critic.module.encoder
     for shared in (enc.cnn, enc.saliency, enc.global_logit, enc.query, enc.attention):
@@ -57,17 +64,17 @@ def test_actor_and_critic_share_the_terrain_modules_but_not_the_projection():
 
 def test_construction_is_seeded_and_leaves_global_rng_alone():
     state = torch.random.get_rng_state()
-    a1, _ = make_actor_critic("glad", seed=5)
+    a1, _ = make_actor_critic("glad", *G1, seed=5)
     assert torch.equal(state, torch.random.get_rng_state())
-    a2, _ = make_actor_critic("glad", seed=5)
-    a3, _ = make_actor_critic("glad", seed=6)
+    a2, _ = make_actor_critic("glad", *G1, seed=5)
+    a3, _ = make_actor_critic("glad", *G1, seed=6)
     for p1, p2 in zip(a1.parameters(), a2.parameters(), strict=True):
         assert torch.equal(p1, p2)
     assert not all(torch.equal(p1, p3) for p1, p3 in zip(a1.parameters(), a3.parameters(), strict=True))
 
 
 def test_stored_gumbel_noise_is_replayed_only_inside_the_replay_context():
-    actor, _ = make_actor_critic("glad")
+    actor, _ = make_actor_critic("glad", *G1)
     td = _obs((16,))
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         actor(td)
@@ -82,7 +89,7 @@ def test_stored_gumbel_noise_is_replayed_only_inside_the_replay_context():
 
 
 def test_critic_is_deterministic_in_train_mode():
-    _, critic = make_actor_critic("glad")
+    _, critic = make_actor_critic("glad", *G1)
     td = _obs((8,))
     assert critic.training
     with torch.no_grad():
@@ -92,8 +99,8 @@ def test_critic_is_deterministic_in_train_mode():
 
 
 def test_no_grad_critic_pass_is_chunked_without_changing_values():
-    _, whole = make_actor_critic("ame", critic_max_rows=None)
-    _, chunked = make_actor_critic("ame", critic_max_rows=7)
+    _, whole = make_actor_critic("ame", *G1, critic_max_rows=None)
+    _, chunked = make_actor_critic("ame", *G1, critic_max_rows=7)
     td = _obs((4, 6))
     with torch.no_grad():
         expected = whole(td.clone())["state_value"]
@@ -101,11 +108,11 @@ def test_no_grad_critic_pass_is_chunked_without_changing_values():
     assert got.shape == (4, 6, 1)
     torch.testing.assert_close(got, expected, atol=1e-6, rtol=1e-5)
     with pytest.raises(ValueError, match="max_rows"):
-        make_actor_critic("glad", critic_max_rows=0)
+        make_actor_critic("glad", *G1, critic_max_rows=0)
 
 
 def test_eval_mode_actor_is_deterministic():
-    actor, _ = make_actor_critic("glad")
+    actor, _ = make_actor_critic("glad", *G1)
     actor.eval()
     td = _obs((4,))
     with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
@@ -116,7 +123,7 @@ def test_eval_mode_actor_is_deterministic():
 
 
 def test_custom_keys_inside_a_tensordict_sequential():
-    enc = GLADEncoder(7, k=8).train()
+    enc = GLADEncoder(7, MapConfig(), k=8).train()
     head = torch.nn.Linear(128, 2)
     seq = TensorDictSequential(
         terrain_encoder_module(enc, ("obs", "map"), ("obs", "prop"), ("latent", "terrain"), ("aux", "noise")),
@@ -144,6 +151,7 @@ def test_make_actor_critic_custom_keys():
         actor_proprio_dim=10,
         critic_proprio_dim=12,
         action_dim=3,
+        map_geometry=MapConfig(),
         proprio_key=("policy", "prop"),
         map_key=("policy", "map"),
         critic_proprio_key=("critic", "prop"),
@@ -172,11 +180,30 @@ def test_make_actor_critic_custom_keys():
 
 def test_unknown_encoder_name_raises_listing_valid():
     with pytest.raises(ValueError, match="glad_no_local"):
-        make_actor_critic("gladx")
+        make_actor_critic("gladx", *G1)
+
+
+def test_sizes_and_map_come_from_the_caller():
+    """make_actor_critic keeps no default sizes or map: the env owns them, and g1_actor_critic passes
+    them; an actor built for one map refuses another, naming both."""
+    from glad_rl.training.build import g1_actor_critic
+
+    with pytest.raises(TypeError, match="actor_proprio_dim.*map_geometry"):
+        make_actor_critic("glad")
+    coarse = MapConfig(length_points=17, width_points=11, resolution=0.1, x_offset=0.4)
+    actor, critic = g1_actor_critic("glad", coarse)
+    enc = critic.module.encoder
+    assert enc.map_geometry == MapGeometry((17, 11), 0.1, (0.4, 0.0)) and enc.num_features == 54
+    assert enc.proprio_dim == CRITIC_PROPRIO_DIM == 99
+    td = _obs((2,), map_shape=(17, 11))
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        assert actor(td)["action"].shape == (2, NUM_JOINTS) and critic(td)["state_value"].shape == (2, 1)
+    with pytest.raises(ValueError, match=r"\(batch\.\.\., 17, 11, 3\).*MapGeometry.*got \(2, 33, 21, 3\)"):
+        actor(_obs((2,)))
 
 
 def test_update_batchnorm_stats_changes_only_running_stats():
-    actor, critic = make_actor_critic("glad")
+    actor, critic = make_actor_critic("glad", *G1)
     td = _obs((6, 5))
     cnn = critic.module.encoder.cnn
     before = cnn.bn2.running_var.clone()
@@ -197,13 +224,13 @@ def test_whole_rollout_batch_passes(name):
 
     A reduced map and width keep this within the CPU test budget; the row count is the real one."""
     n = 4096 * 24
-    small = {"map_shape": (9, 5), "embed_dim": 16, "num_heads": 4}
+    small = {"embed_dim": 16, "num_heads": 4}
     if name.startswith("glad") and name != "glad_no_local":
         small["k"] = 4
     if name == "ame_gc":
         small["global_hidden"] = (16, 8)
     actor, critic = make_actor_critic(
-        name, actor_proprio_dim=8, critic_proprio_dim=9, action_dim=3, critic_max_rows=None, **small
+        name, 8, 9, 3, MapGeometry((9, 5), 0.05, (0.0, 0.0)), critic_max_rows=None, **small
     )  # one unchunked pass each
     td = _obs((n,), map_shape=(9, 5), actor_dim=8, critic_dim=9)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
@@ -245,7 +272,7 @@ class _ConstantMapEnv(EnvBase):
 
 def test_env_rollout_draws_fresh_noise_each_step_and_stores_it():
     env = _ConstantMapEnv(3)
-    actor, _ = make_actor_critic("glad")
+    actor, _ = make_actor_critic("glad", *G1)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         rollout = env.rollout(4, actor)
     noise = rollout["gumbel_noise"]

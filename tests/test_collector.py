@@ -7,7 +7,7 @@ import torch
 
 from glad_rl.collectors import RolloutCollector, TorchRLRollouts, make_collector, make_torchrl_collector
 from glad_rl.envs import make_env
-from glad_rl.modules import make_actor_critic
+from glad_rl.training.build import g1_actor_critic
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -17,7 +17,7 @@ N, T = 2, 5
 def make(seed=0, encoder="glad"):
     torch.manual_seed(seed)  # the Gaussian policy samples from torch's default generator
     env = make_env(num_envs=N, terrain="flat", seed=seed)
-    actor, _ = make_actor_critic(encoder, seed=seed)
+    actor, _ = g1_actor_critic(encoder, seed=seed)
     return env, actor
 
 
@@ -103,7 +103,7 @@ def test_branch_free_rollout_reads_nothing_back_to_the_host(host_reads):
 
     env = make_env(num_envs=3, terrain="flat", stage=2, seed=0, episode_length_s=0.2, check_action=False)
     env.branch_free_reset = True
-    actor, _ = make_actor_critic("glad")
+    actor, _ = g1_actor_critic("glad")
     collector = RolloutCollector(env, actor, 24)
     collector.rollout()
     qvel = env.backend.qvel.clone()

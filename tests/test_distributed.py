@@ -20,6 +20,7 @@ import torch.multiprocessing as mp
 from tensordict import TensorDict
 from torch import nn
 
+from glad_rl.envs.config import MapConfig
 from glad_rl.envs.curriculum import TerrainCurriculum
 from glad_rl.modules import update_batchnorm_stats
 from glad_rl.modules.feature_cnn import FeatureCNN
@@ -127,7 +128,7 @@ def statistics(data: dict, rows: slice, dist: Distributed, count: float) -> dict
     out["adv"] = torch.stack(dist.mean_std(data["adv"][rows]))
     with torch.random.fork_rng():
         torch.manual_seed(0)  # the same weights in every process
-        cnn, lin = FeatureCNN(), nn.Linear(5, 3)
+        cnn, lin = FeatureCNN(MapConfig()), nn.Linear(5, 3)
     with dist.global_batch_norm(cnn):
         update_batchnorm_stats(cnn, data["maps"][rows], max_samples=None)
     out["bn"] = {k: v.clone() for k, v in cnn.state_dict().items()}

@@ -2,12 +2,13 @@ import numpy as np
 import pytest
 import torch
 
+from glad_rl.envs.config import MapConfig
 from glad_rl.eval.plots import AttentionPanel, panel_from_attention, plot_attention
 from glad_rl.modules import GLADEncoder
 
 
 def test_plot_attention_from_a_fresh_encoder(tmp_path):
-    enc = GLADEncoder(96).eval()
+    enc = GLADEncoder(96, MapConfig()).eval()
     g = torch.Generator().manual_seed(0)
     xs = torch.linspace(-0.8, 0.8, 33)[:, None].expand(33, 21)
     ys = torch.linspace(-0.5, 0.5, 21)[None, :].expand(33, 21)

@@ -14,7 +14,7 @@ from glad_rl.eval.courses import (
     foothold_base_xy,
     touchdown_metrics,
 )
-from glad_rl.modules import make_actor_critic
+from glad_rl.training.build import g1_actor_critic
 
 
 def test_time_limits_and_config_validation():
@@ -91,7 +91,7 @@ def test_touchdown_metrics_gathers_local_features_per_foot():
 
 @pytest.mark.parametrize("encoder", ["glad", "ame", "glad_no_local"])
 def test_probe_finds_the_actor_encoder_and_its_keys(encoder):
-    actor, critic = make_actor_critic(encoder=encoder)
+    actor, critic = g1_actor_critic(encoder)
     probe = AttentionProbe(actor)
     assert (probe.map_key, probe.proprio_key) == ("height_map", "proprio")
     actor.eval()

@@ -4,12 +4,14 @@ import pytest
 import torch
 from torch import nn
 
+from glad_rl.envs.config import MapConfig
 from glad_rl.modules import (
     ENCODERS,
     AMEEncoder,
     AMEGCEncoder,
     FeatureCNN,
     GLADEncoder,
+    MapGeometry,
     OneQueryAttention,
     make_encoder,
     replay_gumbel_noise,
@@ -17,6 +19,7 @@ from glad_rl.modules import (
 )
 
 P = 96
+MAP = MapConfig()  # the G1 env's map, the one owner of the paper's 33 x 21 at 0.05 m
 OUTPUT_DIMS = {"glad": 128, "ame": 64, "ame_gc": 192, "glad_no_global": 64, "glad_no_local": 64}
 
 
@@ -27,7 +30,7 @@ def _inputs(batch=(3,), seed=0):
 
 def _encoder(name, **kw):
     torch.manual_seed(0)
-    return make_encoder(name, P, **kw)
+    return make_encoder(name, P, MAP, **kw)
 
 
 @pytest.mark.parametrize("name", sorted(ENCODERS))
@@ -53,9 +56,9 @@ def test_shapes_every_encoder_both_modes(name, train):
 
 
 def test_feature_counts_follow_the_paper():
-    assert GLADEncoder(P).num_features == 187  # 17 x 11
-    assert AMEEncoder(P).num_features == 187  # the paper's shared strided CNN
-    assert AMEEncoder(P, stride=1, convolve_coordinates=False).num_features == 33 * 21  # original AME
+    assert GLADEncoder(P, MAP).num_features == 187  # 17 x 11
+    assert AMEEncoder(P, MAP).num_features == 187  # the paper's shared strided CNN
+    assert AMEEncoder(P, MAP, stride=1, convolve_coordinates=False).num_features == 33 * 21  # original AME
 
 
 def test_global_weights_sum_to_one_and_context_in_convex_hull():
@@ -138,32 +141,32 @@ def test_given_gumbel_noise_reproduces_the_selection_and_output():
 
 
 def test_gumbel_generator_is_seeded():
-    a, b = GLADEncoder(P, seed=3), GLADEncoder(P, seed=3)
+    a, b = GLADEncoder(P, MAP, seed=3), GLADEncoder(P, MAP, seed=3)
     shape, cpu = torch.Size([2]), torch.device("cpu")
     assert torch.equal(a.draw_gumbel(shape, cpu), b.draw_gumbel(shape, cpu))
-    assert not torch.equal(a.draw_gumbel(shape, cpu), GLADEncoder(P, seed=4).draw_gumbel(shape, cpu))
+    assert not torch.equal(a.draw_gumbel(shape, cpu), GLADEncoder(P, MAP, seed=4).draw_gumbel(shape, cpu))
 
 
 def test_gumbel_generator_state_travels_with_the_state_dict():
-    enc = GLADEncoder(P, seed=1)
+    enc = GLADEncoder(P, MAP, seed=1)
     shape, cpu = torch.Size([2]), torch.device("cpu")
     enc.draw_gumbel(shape, cpu)
     state = enc.state_dict()
     expected = enc.draw_gumbel(shape, cpu)
-    resumed = GLADEncoder(P, seed=99)
+    resumed = GLADEncoder(P, MAP, seed=99)
     resumed.load_state_dict(state)
     assert torch.equal(resumed.draw_gumbel(shape, cpu), expected)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="checks loading a CUDA run on a machine without CUDA")
 def test_state_dict_of_a_cuda_run_loads_without_cuda():
-    enc = GLADEncoder(P, seed=1)
+    enc = GLADEncoder(P, MAP, seed=1)
     enc.draw_gumbel(torch.Size([2]), torch.device("cpu"))
     state = enc.state_dict()
     extra = next(k for k in state if k.endswith("_extra_state"))
     cpu_state = state[extra]["cpu"]
     state[extra] = {"cuda:0": cpu_state.clone(), "cpu": cpu_state}  # as a GPU run's checkpoint holds
-    resumed = GLADEncoder(P, seed=99)
+    resumed = GLADEncoder(P, MAP, seed=99)
     resumed.load_state_dict(state)
     shape, cpu = torch.Size([2]), torch.device("cpu")
     assert torch.equal(resumed.draw_gumbel(shape, cpu), enc.draw_gumbel(shape, cpu))
@@ -187,8 +190,8 @@ def test_top_k_is_set_only_where_features_are_selected():
 @pytest.mark.parametrize("k", [0, -1, 188])
 def test_bad_k_raises_naming_k_and_n(k):
     with pytest.raises(ValueError, match=f"K={k}.*N=187"):
-        GLADEncoder(P, k=k)
-    enc = GLADEncoder(P)
+        GLADEncoder(P, MAP, k=k)
+    enc = GLADEncoder(P, MAP)
     with pytest.raises(ValueError, match=f"K={k}.*N=187"):
         enc.k = k
 
@@ -204,17 +207,17 @@ def test_bad_map_shape_raises_naming_shape(name):
 
 def test_bad_proprio_shape_raises():
     with pytest.raises(ValueError, match=r"\(2, 95\)"):
-        GLADEncoder(P)(torch.zeros(2, 33, 21, 3), torch.zeros(2, 95))
+        GLADEncoder(P, MAP)(torch.zeros(2, 33, 21, 3), torch.zeros(2, 95))
 
 
 def test_unknown_encoder_lists_valid_names():
     with pytest.raises(ValueError, match="ame_gc.*glad_no_global"):
-        make_encoder("transformer", P)
+        make_encoder("transformer", P, MAP)
 
 
 def test_ablations_drop_their_branch():
-    no_global = GLADEncoder(P, global_branch=False)
-    no_local = GLADEncoder(P, local_branch=False)
+    no_global = GLADEncoder(P, MAP, global_branch=False)
+    no_local = GLADEncoder(P, MAP, local_branch=False)
     assert no_global.global_logit is None and no_global.uses_gumbel
     assert (
         no_local.saliency is None
@@ -226,7 +229,7 @@ def test_ablations_drop_their_branch():
     out, att = no_local.eval()(hmap, proprio, return_attention=True)
     torch.testing.assert_close(out, torch.einsum("bn,bnd->bd", att["global_weights"], no_local.cnn(hmap)))
     with pytest.raises(ValueError):
-        GLADEncoder(P, global_branch=False, local_branch=False)
+        GLADEncoder(P, MAP, global_branch=False, local_branch=False)
 
 
 def test_one_query_attention_matches_nn_multihead_attention():
@@ -243,7 +246,7 @@ def test_one_query_attention_matches_nn_multihead_attention():
 
 
 def test_feature_cnn_grid_alignment_and_positions():
-    cnn = FeatureCNN()
+    cnn = FeatureCNN(MAP)
     assert cnn.grid_shape == (17, 11) and cnn.feature_xy.shape == (187, 2)
     torch.testing.assert_close(cnn.feature_xy[0], torch.tensor([-0.6, -0.5]))
     torch.testing.assert_close(cnn.feature_xy[-1], torch.tensor([1.0, 0.5]))
@@ -253,16 +256,43 @@ def test_feature_cnn_grid_alignment_and_positions():
     torch.testing.assert_close(cnn.cell_points(grid[None])[0, :, :2], cnn.feature_xy)
 
 
-def test_feature_xy_matches_the_env_map_grid():
-    from glad_rl.envs.config import MapConfig
+@pytest.mark.parametrize("map_cfg", [MapConfig(), MapConfig(length_points=17, width_points=11, resolution=0.1,
+                                                                x_offset=0.4)])
+def test_feature_xy_matches_the_env_map_grid(map_cfg):
+    """The encoder reads the env's MapConfig itself: a changed map changes the features' positions."""
     from glad_rl.envs.elevation_map import ElevationMap
 
-    grid = ElevationMap(MapConfig(), terrain=None, device=torch.device("cpu")).grid_xy_b
-    torch.testing.assert_close(FeatureCNN().feature_xy, grid[::2, ::2].reshape(-1, 2))
+    grid = ElevationMap(map_cfg, terrain=None, device=torch.device("cpu")).grid_xy_b
+    cnn = FeatureCNN(map_cfg)
+    assert cnn.map_geometry == MapGeometry((map_cfg.length_points, map_cfg.width_points), map_cfg.resolution,
+                                           (map_cfg.x_offset, 0.0))
+    torch.testing.assert_close(cnn.feature_xy, grid[::2, ::2].reshape(-1, 2))
+
+
+def test_an_encoder_built_by_hand_for_another_scan():
+    """A GLAD encoder for a scan that is not the env's: 17 x 11 points at 0.1 m, 0.4 m ahead."""
+    enc = GLADEncoder(3, MapGeometry((17, 11), 0.1, (0.4, 0.0)), k=16).eval()
+    assert enc.num_features == 9 * 6 and enc.map_geometry.shape == (17, 11)
+    out = enc(torch.randn(2, 17, 11, 3), torch.randn(2, 3))
+    assert out.shape == (2, 128)
+    with pytest.raises(ValueError, match=r"17, 11, 3\).*MapGeometry\(shape=\(17, 11\).*got \(2, 33, 21, 3\)"):
+        enc(torch.randn(2, 33, 21, 3), torch.randn(2, 3))
+
+
+def test_the_map_geometry_has_no_default_and_bad_ones_name_the_value():
+    for build in (FeatureCNN, lambda: GLADEncoder(P), lambda: make_encoder("ame", P)):
+        with pytest.raises(TypeError, match="map_geometry"):
+            build()
+    with pytest.raises(TypeError, match="got 33"):
+        GLADEncoder(P, 33)
+    for bad, match in [({"shape": (33,)}, r"\(33,\)"), ({"shape": (0, 21)}, r"\(0, 21\)"),
+                       ({"resolution": -0.05}, "-0.05"), ({"center_xy": (float("nan"), 0.0)}, "nan")]:
+        with pytest.raises(ValueError, match=match):
+            MapGeometry(**{"shape": (33, 21), "resolution": 0.05, "center_xy": (0.2, 0.0), **bad})
 
 
 def test_feature_cnn_is_spatially_aligned():
-    cnn = FeatureCNN().eval()
+    cnn = FeatureCNN(MAP).eval()
     base = torch.randn(1, 33, 21, 3, generator=torch.Generator().manual_seed(1))
     bumped = base.clone()
     a, b = 8, 5
@@ -275,7 +305,7 @@ def test_feature_cnn_is_spatially_aligned():
 
 
 def test_batchnorm_uses_running_stats_in_train_mode_until_updated():
-    cnn = FeatureCNN().train()
+    cnn = FeatureCNN(MAP).train()
     hmap = torch.randn(6, 33, 21, 3, generator=torch.Generator().manual_seed(2)) + 2.0
     full = cnn(hmap)
     torch.testing.assert_close(cnn(hmap[:2]), full[:2])  # no batch statistics: rows are independent
@@ -288,7 +318,7 @@ def test_batchnorm_uses_running_stats_in_train_mode_until_updated():
 
 
 def test_ame_gc_global_feature_is_max_pooled_mlp():
-    enc = AMEGCEncoder(P).eval()
+    enc = AMEGCEncoder(P, MAP).eval()
     hmap, proprio = _inputs()
     out = enc(hmap, proprio)
     feats, _ = enc._local_features(hmap, proprio)

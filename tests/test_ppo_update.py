@@ -7,7 +7,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
-from glad_rl.modules import ENCODERS, make_actor_critic, replay_gumbel_noise, update_batchnorm_stats
+from glad_rl.modules import ENCODERS, replay_gumbel_noise, update_batchnorm_stats
+from glad_rl.training.build import g1_actor_critic
 
 ENVS, STEPS, MINIBATCH = 4, 8, 16
 
@@ -40,7 +41,7 @@ def _rollout(actor, critic, seed=0):
 
 
 def _setup(name):
-    actor, critic = make_actor_critic(name)
+    actor, critic = g1_actor_critic(name)
     # Non-trivial BN statistics, as after some training.
     warm = torch.randn(64, 33, 21, 3, generator=torch.Generator().manual_seed(9)) * 0.3 + 0.5
     update_batchnorm_stats(actor, warm)
@@ -138,7 +139,7 @@ def test_gae_with_a_chunked_critic_matches_the_whole_pass():
     """GAE runs the critic under vmap over (root, next); the no-grad chunking must work there too."""
     results = []
     for max_rows in (None, 5):
-        actor, critic = make_actor_critic("glad", critic_max_rows=max_rows)
+        actor, critic = g1_actor_critic("glad", critic_max_rows=max_rows)
         results.append(_rollout(actor, critic))
     for key in ("advantage", "value_target", "state_value"):
         torch.testing.assert_close(results[1][key], results[0][key], atol=1e-5, rtol=1e-5)

@@ -13,13 +13,12 @@ import torch
 from tensordict.nn import TensorDictModule
 from torch import nn
 
-from glad_rl.envs.config import EnvConfig, make_config
 from glad_rl.envs.observations import PROPRIO_DIM
 from glad_rl.envs.robots import g1
 from glad_rl.modules import TerrainEncoder
 from glad_rl.training.checkpoint import load_checkpoint
 from glad_rl.training.normalizer import RunningObsNorm
-from glad_rl.training.trained_policy import load_policy
+from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
 
 __all__ = ["DeployPolicy", "load_deploy_policy", "checkpoint_env_config"]
 
@@ -91,11 +90,6 @@ class DeployPolicy(nn.Module):
             raise ValueError(f"actor graph wired unexpectedly: normaliser writes {normalized!r}, "
                              f"encoder reads {enc.in_keys}, MLP reads {head.in_keys}")
         return cls(norm, enc.module, head.module, action_clip, action_scale)
-
-
-def checkpoint_env_config(state: dict) -> EnvConfig:
-    """The env configuration a checkpoint was trained with (its stage plus ``env_overrides``)."""
-    return make_config(int(state["stage"]), **state["config"].get("env_overrides", {}))
 
 
 def load_deploy_policy(path: str | os.PathLike, k: int | None = None) -> tuple[DeployPolicy, dict]:

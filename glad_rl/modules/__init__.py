@@ -26,6 +26,7 @@ _WHERE = {
     "TerrainEncoder": "encoders", "make_encoder": "encoders", "replay_gumbel_noise": "encoders",
     "set_autocast": "encoders",
     "FeatureCNN": "feature_cnn",
+    "MapGeometry": "geometry",
     "fill_map_holes": "map_holes", "inject_map_holes": "map_holes",
 }
 

@@ -33,6 +33,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor, ValueOpe
 from glad_rl.modules.attention import OneQueryAttention
 from glad_rl.modules.encoders import ENCODERS, TerrainEncoder, make_encoder
 from glad_rl.modules.feature_cnn import FeatureCNN
+from glad_rl.modules.geometry import MapGeometry
 
 MLP_HIDDEN = (512, 256, 128)
 """Actor and critic hidden sizes, ELU (paper, "Network Hyperparameters")."""
@@ -89,10 +90,11 @@ class CriticNet(nn.Module):
 
 
 def make_actor_critic(
-    encoder: str = "glad",
-    actor_proprio_dim: int = 96,
-    critic_proprio_dim: int = 99,
-    action_dim: int = 29,
+    encoder: str,
+    actor_proprio_dim: int,
+    critic_proprio_dim: int,
+    action_dim: int,
+    map_geometry: MapGeometry,
     *,
     proprio_key="proprio",
     map_key="height_map",
@@ -109,15 +111,21 @@ def make_actor_critic(
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Build the PPO actor and critic around one shared terrain encoder.
 
-    Actor: ``map_key`` (..., 33, 21, 3), ``proprio_key`` (..., 96) -> ``embedding_key``, ``"loc"``,
-    ``"scale"``, ``action_key`` (..., 29) and its log-probability ``"action_log_prob"`` (...,). Critic:
-    ``critic_map_key``, ``critic_proprio_key`` (..., 99) -> ``value_key`` (..., 1). Both share the CNN and
+    Actor: ``map_key`` (..., L, W, 3), ``proprio_key`` (..., actor_proprio_dim) -> ``embedding_key``,
+    ``"loc"``, ``"scale"``, ``action_key`` (..., action_dim) and its log-probability ``"action_log_prob"``
+    (...,). Critic: ``critic_map_key``, ``critic_proprio_key`` (..., critic_proprio_dim) -> ``value_key``
+    (..., 1). No size has a default here: the env owns them (for the G1 env, 96 / 99 in
+    ``glad_rl.envs.observations``, 29 joints, the ``MapConfig`` in ``glad_rl.envs.config``), and
+    ``glad_rl.training.build.g1_actor_critic`` passes them. Both share the CNN and
     attention (one set of parameters); each has its own proprioceptive projection and ELU MLP
     [512, 256, 128] (paper, "Network Hyperparameters"). The actor writes the Gumbel noise it used to
     ``gumbel_noise_key`` (GLAD variants with the local branch); the critic draws none (module doc).
 
     Args:
         encoder: one of :data:`ENCODERS` (glad, ame, ame_gc, glad_no_global, glad_no_local).
+        actor_proprio_dim, critic_proprio_dim, action_dim: the proprio vectors' and the action's sizes.
+        map_geometry: the layout of both maps (a :class:`~glad_rl.modules.geometry.MapGeometry` or the
+            env's ``MapConfig``).
         seed: seeds parameter initialisation (under a forked RNG, global state untouched) and the Gumbel
             generator (paper: seed 42 for everything).
         critic_max_rows: rows per chunk of a no-grad critic pass (:class:`CriticNet`; None: no chunking).
@@ -127,7 +135,7 @@ def make_actor_critic(
         raise ValueError(f"unknown encoder {encoder!r}; valid: {sorted(ENCODERS)}")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
-        actor_encoder = make_encoder(encoder, actor_proprio_dim, seed=seed, **encoder_kwargs)
+        actor_encoder = make_encoder(encoder, actor_proprio_dim, map_geometry, seed=seed, **encoder_kwargs)
         critic_encoder = actor_encoder.with_proprio_dim(critic_proprio_dim, gumbel=False)
         emb = actor_encoder.output_dim
         hidden = list(MLP_HIDDEN)

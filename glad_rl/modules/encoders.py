@@ -1,10 +1,12 @@
 """Terrain encoders: GLAD (paper, "Global-Local Terrain Encoding"), its two ablations, AME and AME-GC.
 
-Every encoder maps an elevation map ``(..., 33, 21, 3)`` and a proprioceptive vector ``(..., P)`` to a
-terrain embedding ``(..., output_dim)``; ``forward(map, proprio, return_attention=False)`` optionally also
-returns a dict of attention internals. Corresponding components are identical across encoders (paper,
-"Baselines and Ablations"): the same :class:`FeatureCNN`, a linear proprioceptive projection to D, and the
-same :class:`OneQueryAttention` (16 heads, standard output projection, no dropout/norm/residual).
+Every encoder is built for one map layout (``map_geometry``: a :class:`MapGeometry` or the env's
+``MapConfig``, no default) and maps an elevation map ``(..., L, W, 3)`` of that layout (the G1 env's:
+33 x 21) and a proprioceptive vector ``(..., P)`` to a terrain embedding ``(..., output_dim)``;
+``forward(map, proprio, return_attention=False)`` optionally also returns a dict of attention internals.
+Corresponding components are identical across encoders (paper, "Baselines and Ablations"): the same
+:class:`FeatureCNN`, a linear proprioceptive projection to D, and the same :class:`OneQueryAttention`
+(16 heads, standard output projection, no dropout/norm/residual).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from torch import nn
 from glad_rl.modules import ENCODER_VARIANTS
 from glad_rl.modules.attention import OneQueryAttention, sample_gumbel, straight_through_topk
 from glad_rl.modules.feature_cnn import FeatureCNN
+from glad_rl.modules.geometry import MapGeometry
 from glad_rl.modules.validation import check_proprio
 
 
@@ -28,6 +31,7 @@ class TerrainEncoder(nn.Module):
 
     Attributes:
         cnn: the :class:`FeatureCNN`; ``cnn.feature_xy`` (N, 2) gives the features' nominal base-frame xy.
+        map_geometry: the :class:`MapGeometry` of the maps it reads (its CNN's).
         proprio_proj: ``Linear(proprio_dim, D)`` without activation (paper, "Network Hyperparameters"),
             or None when the encoder never reads the proprioception.
         output_dim: size of the terrain embedding.
@@ -61,6 +65,10 @@ class TerrainEncoder(nn.Module):
     @property
     def num_features(self) -> int:
         return self.cnn.num_features
+
+    @property
+    def map_geometry(self) -> MapGeometry:
+        return self.cnn.map_geometry
 
     @property
     def top_k(self) -> int | None:
@@ -142,30 +150,29 @@ class GLADEncoder(TerrainEncoder):
       proprioceptive projection); outputs ``c`` (D). The policy still sees the proprioception directly.
 
     Args:
-        proprio_dim: proprioceptive input size (96 actor, 99 critic).
+        proprio_dim: proprioceptive input size (the G1 env's: 96 actor, 99 critic).
+        map_geometry: the map layout, passed to :class:`FeatureCNN` (a :class:`MapGeometry` or the env's
+            ``MapConfig``).
         embed_dim, k, num_heads: D, K and heads (paper: 64, 32, 16). ``k`` may be changed after training.
         tau: straight-through softmax temperature (paper: 1).
-        map_shape, resolution, map_center_xy: map layout, passed to :class:`FeatureCNN`.
         seed: seed of the Gumbel-noise generator.
     """
 
     def __init__(
         self,
         proprio_dim: int,
+        map_geometry: MapGeometry,
         embed_dim: int = 64,
         k: int = 32,
         num_heads: int = 16,
         global_branch: bool = True,
         local_branch: bool = True,
         tau: float = 1.0,
-        map_shape: tuple[int, int] = (33, 21),
-        resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.2, 0.0),
         seed: int = 0,
     ) -> None:
         if not (global_branch or local_branch):
             raise ValueError("GLADEncoder needs at least one of global_branch / local_branch")
-        cnn = FeatureCNN(3, map_shape, 16, embed_dim, 2, resolution, map_center_xy)
+        cnn = FeatureCNN(map_geometry, 3, 16, embed_dim, 2)
         super().__init__(proprio_dim, cnn, uses_proprio=local_branch, seed=seed)
         self.global_branch = global_branch
         self.local_branch = local_branch
@@ -296,24 +303,22 @@ class AMEEncoder(TerrainEncoder):
     (Attention-Foothold Alignment), so AME uses GLAD's CNN: ``stride=2``, ``convolve_coordinates=True``
     (N = 187). The original AME reading (convolve heights only, one-to-one features, xyz concatenated to the
     CNN output and mapped back to D by a linear layer) is ``stride=1, convolve_coordinates=False``
-    (N = 693). Everything else matches GLAD: same conv widths, ReLU + BN, D = 64, 16 heads, query =
-    ``Linear(Linear(proprio))``. Output: ``f`` (D).
+    (N = 693). ``map_geometry`` as :class:`GLADEncoder`'s. Everything else matches GLAD: same conv widths,
+    ReLU + BN, D = 64, 16 heads, query = ``Linear(Linear(proprio))``. Output: ``f`` (D).
     """
 
     def __init__(
         self,
         proprio_dim: int,
+        map_geometry: MapGeometry,
         embed_dim: int = 64,
         num_heads: int = 16,
         stride: int = 2,
         convolve_coordinates: bool = True,
-        map_shape: tuple[int, int] = (33, 21),
-        resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.2, 0.0),
         seed: int = 0,
     ) -> None:
         in_channels = 3 if convolve_coordinates else 1
-        cnn = FeatureCNN(in_channels, map_shape, 16, embed_dim, stride, resolution, map_center_xy)
+        cnn = FeatureCNN(map_geometry, in_channels, 16, embed_dim, stride)
         super().__init__(proprio_dim, cnn, seed=seed)
         self.position_proj = None if convolve_coordinates else nn.Linear(embed_dim + 3, embed_dim)
         self.query = nn.Linear(self._query_in_dim(), embed_dim)
@@ -354,10 +359,11 @@ class AMEGCEncoder(AMEEncoder):
     """
 
     def __init__(
-        self, proprio_dim: int, *args, global_hidden: tuple[int, ...] = (256, 128), **kwargs
+        self, proprio_dim: int, map_geometry: MapGeometry, *args,
+        global_hidden: tuple[int, ...] = (256, 128), **kwargs
     ) -> None:
         self._global_dim = global_hidden[-1]
-        super().__init__(proprio_dim, *args, **kwargs)
+        super().__init__(proprio_dim, map_geometry, *args, **kwargs)
         layers, width = [], self.embed_dim
         for hidden in global_hidden:
             layers += [nn.Linear(width, hidden), nn.ELU()]
@@ -417,12 +423,13 @@ def _constructor(cls_name: str, kwargs: dict):
 
 
 ENCODERS = {name: _constructor(*variant) for name, variant in ENCODER_VARIANTS.items()}
-"""Encoder name -> constructor ``(proprio_dim, **kwargs) -> TerrainEncoder``, built from
+"""Encoder name -> constructor ``(proprio_dim, map_geometry, **kwargs) -> TerrainEncoder``, built from
 :data:`glad_rl.modules.ENCODER_VARIANTS`."""
 
 
-def make_encoder(name: str, proprio_dim: int, **kwargs) -> TerrainEncoder:
-    """Build the encoder ``name`` (one of :data:`ENCODERS`); unknown names raise a ValueError."""
+def make_encoder(name: str, proprio_dim: int, map_geometry: MapGeometry, **kwargs) -> TerrainEncoder:
+    """Build the encoder ``name`` (one of :data:`ENCODERS`) for maps of ``map_geometry`` (a
+    :class:`MapGeometry` or the env's ``MapConfig``); unknown names raise a ValueError."""
     if name not in ENCODERS:
         raise ValueError(f"unknown encoder {name!r}; valid: {sorted(ENCODERS)}")
-    return ENCODERS[name](proprio_dim, **kwargs)
+    return ENCODERS[name](proprio_dim, map_geometry, **kwargs)

@@ -12,16 +12,17 @@ import math
 import torch
 from torch import nn
 
+from glad_rl.modules.geometry import MapGeometry
 from glad_rl.modules.validation import check_map
 
 
 class FeatureCNN(nn.Module):
     """Two-layer CNN over the map: conv(k5, stride s, pad 2) -> ReLU -> BN -> conv(k3, pad 1) -> ReLU -> BN.
 
-    Defaults are the paper's ("Network Hyperparameters"): 33x21 map at 0.05 m (1.6 m x 1.0 m),
-    3 -> 16 (kernel 5, stride 2, padding 2) then 16 -> 64 (kernel 3, stride 1, padding 1), giving a
-    17x11 grid, N = 187 features of D = 64. Zero padding keeps every output cell centred on an input
-    scan point: feature (a, b) sits on scan point (s*a, s*b).
+    The layer defaults are the paper's ("Network Hyperparameters"): 3 -> 16 (kernel 5, stride 2,
+    padding 2) then 16 -> 64 (kernel 3, stride 1, padding 1); on the G1 env's 33x21 map that gives a 17x11
+    grid, N = 187 features of D = 64. Zero padding keeps every output cell centred on an input scan point:
+    feature (a, b) sits on scan point (s*a, s*b).
 
     BatchNorm policy (needed for PPO's ratio == 1, see ``docs/ARCHITECTURE.md``): the BN layers *always*
     normalise with their running statistics, whatever ``train()``/``eval()`` says, so a forward pass is a
@@ -29,11 +30,10 @@ class FeatureCNN(nn.Module):
     :meth:`update_running_stats`, a no-grad forward with batch statistics (momentum update).
 
     Args:
+        map_geometry: the map it reads, a :class:`~glad_rl.modules.geometry.MapGeometry` or the env's
+            ``MapConfig`` (no default: the env owns its map numbers). The shape fixes N; the resolution
+            and centre are used only for the nominal :attr:`feature_xy`.
         in_channels: 3 to convolve the xyz coordinates (GLAD), 1 to convolve heights only (AME).
-        map_shape: (L, W) scan points.
-        resolution: scan spacing in metres, used only for the nominal :attr:`feature_xy`.
-        map_center_xy: base-frame xy (m) of the map centre, used only for :attr:`feature_xy`; default
-            (0.2, 0) matches the env's ``MapConfig.x_offset`` (the paper does not say where the map sits).
         hidden_channels, embed_dim, stride: conv widths and first-layer stride.
         bn_momentum: momentum of the running-statistics update (torch default 0.1).
 
@@ -44,13 +44,11 @@ class FeatureCNN(nn.Module):
 
     def __init__(
         self,
+        map_geometry: MapGeometry,
         in_channels: int = 3,
-        map_shape: tuple[int, int] = (33, 21),
         hidden_channels: int = 16,
         embed_dim: int = 64,
         stride: int = 2,
-        resolution: float = 0.05,
-        map_center_xy: tuple[float, float] = (0.2, 0.0),
         bn_momentum: float = 0.1,
     ) -> None:
         super().__init__()
@@ -58,8 +56,9 @@ class FeatureCNN(nn.Module):
             raise ValueError(f"in_channels must be 1 (heights) or 3 (xyz), got {in_channels}")
         if stride < 1:
             raise ValueError(f"stride must be >= 1, got {stride}")
+        self.map_geometry = MapGeometry.of(map_geometry)
         self.in_channels = in_channels
-        self.map_shape = (int(map_shape[0]), int(map_shape[1]))
+        self.map_shape = self.map_geometry.shape
         self.embed_dim = embed_dim
         self.stride = stride
         self.grid_shape = (math.ceil(self.map_shape[0] / stride), math.ceil(self.map_shape[1] / stride))
@@ -70,8 +69,9 @@ class FeatureCNN(nn.Module):
         self.bn2 = nn.BatchNorm2d(embed_dim, momentum=bn_momentum)
         self.act = nn.ReLU(inplace=True)  # BN reads ReLU's output; nothing needs the conv output
         length, width = self.map_shape
-        xs = (torch.arange(length) - (length - 1) / 2) * resolution + map_center_xy[0]
-        ys = (torch.arange(width) - (width - 1) / 2) * resolution + map_center_xy[1]
+        res, (cx, cy) = self.map_geometry.resolution, self.map_geometry.center_xy
+        xs = (torch.arange(length) - (length - 1) / 2) * res + cx
+        ys = (torch.arange(width) - (width - 1) / 2) * res + cy
         grid = torch.stack(torch.meshgrid(xs[::stride], ys[::stride], indexing="ij"), dim=-1)
         self.register_buffer(
             "feature_xy", grid.reshape(-1, 2).to(torch.get_default_dtype()), persistent=False
@@ -87,7 +87,7 @@ class FeatureCNN(nn.Module):
 
     def forward(self, height_map: torch.Tensor) -> torch.Tensor:
         """``(..., L, W, 3)`` map -> ``(..., N, D)`` features, N row-major over the (L/s, W/s) grid."""
-        check_map(height_map, self.map_shape)
+        check_map(height_map, self.map_geometry)
         lead = height_map.shape[:-3]
         x = height_map.reshape(-1, *height_map.shape[-3:])
         if self.in_channels == 1:
@@ -102,7 +102,7 @@ class FeatureCNN(nn.Module):
 
     def cell_points(self, height_map: torch.Tensor) -> torch.Tensor:
         """``(..., L, W, 3)`` map -> ``(..., N, 3)`` base-frame xyz of the scan point under each feature."""
-        check_map(height_map, self.map_shape)
+        check_map(height_map, self.map_geometry)
         pts = height_map[..., :: self.stride, :: self.stride, :]
         return pts.reshape(*height_map.shape[:-3], self.num_features, 3)
 

@@ -4,14 +4,16 @@ from __future__ import annotations
 
 import torch
 
+from glad_rl.modules.geometry import MapGeometry
 
-def check_map(height_map: torch.Tensor, map_shape: tuple[int, int]) -> None:
-    """Raise ValueError unless ``height_map`` is ``(..., L, W, 3)`` with ``(L, W) == map_shape``."""
-    expected = (*map_shape, 3)
+
+def check_map(height_map: torch.Tensor, geometry: MapGeometry) -> None:
+    """Raise ValueError unless ``height_map`` is ``(..., L, W, 3)`` with ``(L, W) == geometry.shape``."""
+    expected = (*geometry.shape, 3)
     if height_map.dim() < 4 or tuple(height_map.shape[-3:]) != expected:
         raise ValueError(
-            f"height map must have shape (batch..., {expected[0]}, {expected[1]}, 3), "
-            f"got {tuple(height_map.shape)}"
+            f"height map must have shape (batch..., {expected[0]}, {expected[1]}, 3), the {geometry} this "
+            f"encoder was built for, got {tuple(height_map.shape)}"
         )
 
 

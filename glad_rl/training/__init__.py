@@ -8,7 +8,8 @@ from glad_rl._lazy import lazy_exports
 
 _WHERE = {
     "AdaptiveKLSchedule": "adaptive_lr", "gaussian_kl": "adaptive_lr",
-    "NORM_KEYS": "build", "build_trainer": "build", "make_logger": "build", "make_training_env": "build",
+    "NORM_KEYS": "build", "build_trainer": "build", "g1_actor_critic": "build", "make_logger": "build",
+    "make_training_env": "build",
     "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",
     "BACKEND_NAMES": "config", "ConfigError": "config", "LOGGER_NAMES": "config", "PPOConfig": "config",
     "TrainConfig": "config", "small_demo_config": "config",

@@ -6,9 +6,12 @@ from pathlib import Path
 
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
+from torchrl.modules import ProbabilisticActor, ValueOperator
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
 
+from glad_rl.envs.config import MapConfig
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
+from glad_rl.envs.robots.g1 import NUM_JOINTS
 from glad_rl.training.config import LOGGER_NAMES, TrainConfig
 from glad_rl.training.distributed import Distributed
 from glad_rl.training.trainer import PPOTrainer
@@ -16,6 +19,30 @@ from glad_rl.training.trainer import PPOTrainer
 # Where the normalisers write; the actor / critic read these instead of the raw observations.
 NORM_KEYS = {"actor": ("proprio", "proprio_normalized", PROPRIO_DIM),
              "critic": ("critic_proprio", "critic_proprio_normalized", CRITIC_PROPRIO_DIM)}
+
+
+def g1_actor_critic(encoder: str, map_config: MapConfig | None = None, *, action_dim: int = NUM_JOINTS,
+                    **kwargs) -> tuple[ProbabilisticActor, ValueOperator]:
+    """:func:`glad_rl.modules.make_actor_critic` sized for the G1 env from the sizes' owners: the actor's
+    and critic's proprio (:mod:`glad_rl.envs.observations`), one action per joint (``g1.NUM_JOINTS``)
+    and the map ``map_config`` (the env's ``MapConfig``; None: its defaults, the paper's map).
+    ``kwargs`` go to ``make_actor_critic`` (keys, ``seed``, ``device``, encoder arguments)."""
+    from glad_rl.modules import make_actor_critic
+
+    return make_actor_critic(encoder, PROPRIO_DIM, CRITIC_PROPRIO_DIM, action_dim,
+                             MapConfig() if map_config is None else map_config, **kwargs)
+
+
+def env_map_config(env: EnvBase, cfg: TrainConfig) -> MapConfig:
+    """The map ``env`` observes: a ``G1LocomotionEnv``'s own ``cfg.map`` (under any transforms), or for
+    another env (a stand-in with the G1 env's specs) the map ``cfg``'s env settings describe."""
+    from glad_rl.envs import G1LocomotionEnv
+    from glad_rl.envs.config import make_config
+
+    base = env.base_env if isinstance(env, TransformedEnv) else env
+    if isinstance(base, G1LocomotionEnv):
+        return base.cfg.map
+    return make_config(cfg.stage, **cfg.env_overrides).map
 
 
 def make_logger(cfg: TrainConfig) -> Logger:
@@ -37,7 +64,6 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     a logger (``logger`` is ignored on the others).
     """
     from glad_rl.envs.curriculum import TerrainCurriculum
-    from glad_rl.modules import make_actor_critic
 
     cfg.validate()
     dist = Distributed() if dist is None else dist
@@ -47,8 +73,8 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     torch.manual_seed(seed)
     if env is None:
         env = make_training_env(cfg, dist)
-    actor, critic = make_actor_critic(
-        cfg.encoder, NORM_KEYS["actor"][2], NORM_KEYS["critic"][2], env.action_spec.shape[-1],
+    actor, critic = g1_actor_critic(
+        cfg.encoder, env_map_config(env, cfg), action_dim=env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
         seed=seed, device=env.device)
     curriculum = None

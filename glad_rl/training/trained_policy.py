@@ -7,9 +7,15 @@ import os
 import torch
 from tensordict.nn import ProbabilisticTensorDictSequential
 
-from glad_rl.training.build import NORM_KEYS
+from glad_rl.envs.config import EnvConfig, make_config
+from glad_rl.training.build import NORM_KEYS, g1_actor_critic
 from glad_rl.training.checkpoint import load_checkpoint
 from glad_rl.training.normalizer import RunningObsNorm
+
+
+def checkpoint_env_config(state: dict) -> EnvConfig:
+    """The env configuration a checkpoint was trained with (its stage plus ``env_overrides``)."""
+    return make_config(int(state["stage"]), **state["config"].get("env_overrides", {}))
 
 
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", encoder: str | None = None,
@@ -21,14 +27,14 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", enc
     ``set_exploration_type(ExplorationType.DETERMINISTIC)`` the action is the Gaussian's mean. The
     normaliser never updates here (only the trainer calls ``update``). ``encoder`` (optional) is
     checked against the checkpoint's; ``encoder_kwargs`` (e.g. ``k``) go to the encoder constructor.
+    The encoder is built for the map of the env the checkpoint was trained in
+    (:func:`checkpoint_env_config`).
     """
-    from glad_rl.modules import make_actor_critic
-
     state = load_checkpoint(path, encoder=encoder)
     raw, norm_key, dim = NORM_KEYS["actor"]
-    actor, _ = make_actor_critic(state["encoder"], dim, NORM_KEYS["critic"][2], int(state["action_dim"]),
-                                 proprio_key=norm_key, critic_proprio_key=NORM_KEYS["critic"][1],
-                                 device=device, **encoder_kwargs)
+    actor, _ = g1_actor_critic(state["encoder"], checkpoint_env_config(state).map,
+                               action_dim=int(state["action_dim"]), proprio_key=norm_key,
+                               critic_proprio_key=NORM_KEYS["critic"][1], device=device, **encoder_kwargs)
     actor.load_state_dict(state["actor"])
     norm = RunningObsNorm([raw], [norm_key], [(dim,)]).to(device)
     norm.load_state_dict(state["actor_norm"])
