@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -237,3 +238,19 @@ def test_rehearsal_drives_a_plain_mujoco_g1_until_it_falls(exported):
     assert r.fell and 0.0 < r.time_s < 3.0
     assert r.base_xy.shape == (round(r.time_s / 0.02) + 1, 2) and np.isfinite(r.base_xy).all()
     assert r.distance_x == pytest.approx(r.base_xy[-1, 0] - r.base_xy[0, 0])
+
+
+def test_rehearsal_falls_by_the_envs_thresholds(exported, monkeypatch):
+    """The rehearsal's fall thresholds are the env's (TerminationConfig), not copies of them: raise the
+    env's minimum pelvis height above the spawn height and the very first control period is a fall;
+    thresholds given by the caller still win."""
+    from glad_rl.deploy import rehearsal
+    from glad_rl.envs.config import TerminationConfig
+
+    _, result = exported("glad")
+    assert TerminationConfig().min_base_height < g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE
+    monkeypatch.setattr(rehearsal, "TerminationConfig", lambda: TerminationConfig(min_base_height=1.0))
+    r = rehearsal.rehearse(result.onnx_path, seconds=0.2)
+    assert r.fell and r.time_s == pytest.approx(0.02)
+    r = rehearsal.rehearse(result.onnx_path, seconds=0.1, min_height=0.0, max_tilt=math.pi)
+    assert not r.fell and r.time_s == pytest.approx(0.1)

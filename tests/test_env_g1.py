@@ -89,7 +89,8 @@ def test_partial_reset_resets_only_masked_envs():
     out = env.reset(td_in)
     assert torch.equal(env.backend.qpos[1], qpos_before[1])  # physics of env 1 untouched
     assert torch.equal(out["base_pos_w"][1], before[1])
-    assert torch.allclose(out["base_pos_w"][[0, 2], 2], torch.tensor(g1.STAND_BASE_HEIGHT + 0.005), atol=1e-4)
+    spawn_z = torch.tensor(g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE)
+    assert torch.allclose(out["base_pos_w"][[0, 2], 2], spawn_z, atol=1e-4)
     assert torch.all(out["proprio"][[0, 2], -29:] == 0)  # previous action cleared
     assert torch.all(out["proprio"][1, -29:] == 0.5)
 

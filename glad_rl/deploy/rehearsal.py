@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 
 from glad_rl.deploy.runner import PolicyRunner, RobotState
+from glad_rl.envs.config import TerminationConfig
 from glad_rl.envs.robots import g1
 
 __all__ = ["RehearsalResult", "rehearse"]
@@ -41,16 +42,21 @@ def _flat_ground_map(runner: PolicyRunner, base_z: float) -> np.ndarray:
 
 
 def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: float = 5.0,
-             min_height: float = 0.35, max_tilt: float = 1.0) -> RehearsalResult:
+             min_height: float | None = None, max_tilt: float | None = None) -> RehearsalResult:
     """Run the exported policy at ``onnx_path`` for ``seconds`` on flat ground under ``command``
-    (vx m/s, vy m/s, yaw rate rad/s); stops early when the robot falls."""
+    (vx m/s, vy m/s, yaw rate rad/s); stops early when the robot falls: pelvis below ``min_height`` m
+    or tilted past ``max_tilt`` rad (None: the env's fall thresholds, ``TerminationConfig``'s
+    ``min_base_height`` and ``max_tilt_rad``)."""
+    fall = TerminationConfig()
+    min_height = fall.min_base_height if min_height is None else min_height
+    max_tilt = fall.max_tilt_rad if max_tilt is None else max_tilt
     runner = PolicyRunner(onnx_path)
     control = runner.meta["control"]
     model = g1.build_model(None, timestep=control["sim_timestep_s"],
                            pd_natural_freq_hz=runner.meta["pd_gains"]["natural_freq_hz"])
     data = mujoco.MjData(model)
     data.qpos[:] = g1.STAND_QPOS
-    data.qpos[2] += 0.005  # the env's spawn clearance: feet just touching
+    data.qpos[2] += g1.SPAWN_CLEARANCE  # feet just touching, as the env spawns
     mujoco.mj_forward(model, data)
     runner.reset()
     steps = int(round(seconds / control["dt_s"]))

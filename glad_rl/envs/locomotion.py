@@ -29,8 +29,6 @@ from glad_rl.envs.threads import single_threaded_torch
 
 __all__ = ["G1LocomotionEnv", "make_env"]
 
-_SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
-
 
 class G1LocomotionEnv(EnvBase):
     """Batched G1 locomotion env (``batch_size=[num_envs]``) on ``backend.device``.
@@ -236,7 +234,7 @@ class G1LocomotionEnv(EnvBase):
         """Spawn states (qpos (N, nq), qvel (N, nv)) from the draws (:meth:`TerrainScene.draw_spawn`, U(0, 1)
         joint offsets (N, 29)); records the masked envs' spawn xy and lane headings."""
         xy, yaw = self.scene.spawn(self.levels, self.types, spawn_draws)
-        z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + _SPAWN_CLEARANCE
+        z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE
         half = 0.5 * yaw
         zero = torch.zeros_like(half)
         quat = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), -1)

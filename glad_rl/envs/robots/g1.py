@@ -31,7 +31,7 @@ import numpy as np
 __all__ = ["JOINT_NAMES", "NUM_JOINTS", "STAND_QPOS", "STAND_JOINT_POS", "STAND_BASE_HEIGHT", "TERRAIN_GEOM",
            "FEET_CONTACT_GEOMS", "UNDESIRED_CONTACT_GEOMS", "FATAL_CONTACT_GEOMS", "COLLIDER_GROUPS",
            "TORSO_BODY", "SensorLayout", "build_model", "terrain_pair_ids", "menagerie_g1_dir", "pd_gains",
-           "action_scale"]
+           "action_scale", "SPAWN_CLEARANCE"]
 
 #: The 29 actuated joints in Unitree's order (= Menagerie's actuator and qpos order).
 JOINT_NAMES: tuple[str, ...] = (
@@ -59,6 +59,9 @@ STAND_QPOS = np.array([
 STAND_JOINT_POS = STAND_QPOS[7:]
 #: Pelvis height above flat ground in the standing pose (m).
 STAND_BASE_HEIGHT = float(STAND_QPOS[2])
+#: Extra height (m) a robot spawns at above :data:`STAND_BASE_HEIGHT`, so the feet start just touching
+#: (the env's respawn and the deployment rehearsal both start the robot there).
+SPAWN_CLEARANCE = 0.005
 
 TERRAIN_GEOM = "terrain"
 TORSO_BODY = "torso_link"
