@@ -65,6 +65,25 @@ def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path):
     assert paths["success.csv"].endswith("success.csv")
 
 
+def test_the_scene_gives_each_robot_its_finish_line(course_env):
+    """The runner asks the scene (TerrainScene.finish_line_x) for the line each robot must cross; a terrain
+    without one says so, and so does the runner on it."""
+    from glad_rl.envs.config import make_config
+    from glad_rl.envs.scene import make_scene
+
+    env = course_env
+    finish = env.scene.finish_line_x(env.types)
+    assert finish.shape == (2,) and finish.dtype == torch.float32
+    assert finish.tolist() == pytest.approx(env.scene.course.finish_x[env.types.numpy()].tolist())
+    flat = make_scene("flat", make_config(), 0, torch.device("cpu"))
+    with pytest.raises(ValueError, match="no finish line.*'a'..'d'"):
+        flat.finish_line_x(torch.zeros(2, dtype=torch.long))
+    flat_env = make_env(num_envs=1, terrain="flat", seed=0)
+    with pytest.raises(ValueError, match="no finish line"):
+        run_course(_stand_policy(), flat_env, "a", seed=0, time_limit_s=0.1)
+    flat_env.close()
+
+
 def test_success_comes_from_the_finish_line(course_env):
     env = course_env
     # standing still for 1 s: no episode ends, yet nobody crossed the line -> 0 success, time limit

@@ -33,7 +33,7 @@ class TerrainScene:
         directional: (num_types,) bool; robots on these tiles face and walk along a lane (x or y).
         random_yaw: spawn heading ~ U(-pi, pi) (training) or 0 = facing +x (eval courses).
         bounds: (x_min, x_max, y_min, y_max) world m of the walkable grid, or None (unbounded plane).
-        course: the ``TestCourseSet`` in eval mode, else None.
+        course: the ``TestCourseSet`` in eval mode, else None (:meth:`finish_line_x` reads it for you).
     """
 
     def __init__(self, grid, tile_origins: np.ndarray, tile_size: float, device: torch.device,
@@ -49,6 +49,15 @@ class TerrainScene:
         self.random_yaw = random_yaw
         self.bounds = None if grid is None else grid.extent
         self.course = course
+
+    def finish_line_x(self, types: torch.Tensor) -> torch.Tensor:
+        """(N,) world x (m) of the finish line each robot must cross, for robots on course instances
+        ``types`` (N,) int64 (the env's ``types``: robot i runs on instance ``types[i]``), on the spawn
+        slots' device. Raises ValueError unless this is a test course."""
+        if self.course is None:
+            raise ValueError("this terrain has no finish line: only a test course (terrain 'a'..'d') has one")
+        dev = self.tile_origins.device
+        return torch.as_tensor(self.course.finish_x, dtype=torch.float32, device=dev)[types.to(dev)]
 
     def draw_spawn(self, num_envs: int, gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor] | None:
         """A respawn's draws for every env: (U(0, 1) heading draws (N,), lane directions (N,) int64 in

@@ -128,15 +128,9 @@ def touchdown_metrics(attention: dict[str, torch.Tensor], cell_xy: torch.Tensor,
 
 
 def _finish_x(env: EnvBase) -> torch.Tensor:
-    """(num_envs,) world x (m) of each robot's finish line: its course instance's ``finish_x``.
-
-    Robot ``i`` runs on instance ``env.types[i]`` of the env's ``TestCourseSet`` (``env.scene.course``).
-    """
-    course = getattr(getattr(env, "scene", None), "course", None)
-    if course is None:
-        raise ValueError("the env has no test course (scene.course is None): build it with terrain 'a'..'d'")
-    finish = torch.as_tensor(course.finish_x, dtype=torch.float32, device=env.device)
-    return finish[env.types]
+    """(num_envs,) world x (m) of each robot's finish line, from the env's scene: robot ``i`` runs on
+    course instance ``env.types[i]``. ValueError off a test course."""
+    return env.scene.finish_line_x(env.types).to(env.device)
 
 
 def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_limit_s: float,
