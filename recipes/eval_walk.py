@@ -64,10 +64,9 @@ def main(argv: list[str] | None = None) -> int:
         env = make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage,
                        terrain=None if args.terrain == "layout" else "flat", device=args.device,
                        seed=args.seed, **kwargs)
-        if args.terrain == "layout":
-            if args.level >= env.scene.num_levels:
-                raise SystemExit(f"error: --level {args.level} is outside 0..{env.scene.num_levels - 1}")
-            env.levels.fill_(args.level)
+        # walk_check puts the robots on --level through the env's terrain_level reset input
+        if args.terrain == "layout" and args.level >= env.scene.num_levels:
+            raise SystemExit(f"error: --level {args.level} is outside 0..{env.scene.num_levels - 1}")
         return env
 
     results = walk_check(policy, build, cfg)

@@ -44,6 +44,19 @@ def test_a_robot_that_cannot_hold_itself_up_falls():
     assert r.fallen == 2 and r.metrics["fall_rate"] == 1.0
 
 
+def test_the_layout_level_goes_in_through_the_terrain_level_reset_input():
+    env = make_env(num_envs=3, terrain=None, seed=0, layout_types=("flat",), num_levels=3, init_level_max=0,
+                   layout_tile_size=4.0, layout_resolution=0.1, fixed_command=(0.5, 0.0, 0.0),
+                   episode_length_s=1.0, pd_natural_freq_hz=30.0)
+    assert env.reset()["terrain_level"].tolist() == [0, 0, 0]
+    cfg = WalkCheckConfig(num_robots=3, duration_s=0.1, settle_s=0.0, terrain="layout", level=2)
+    run_walk(zero_policy(), env, 0.5, cfg)
+    assert env.reset()["terrain_level"].tolist() == [2, 2, 2]  # the env kept the level it was given
+    with pytest.raises(ValueError, match="terrain_level must be in \\[0, 3\\)"):
+        run_walk(zero_policy(), env, 0.5, WalkCheckConfig(num_robots=3, duration_s=0.1, settle_s=0.0,
+                                                          terrain="layout", level=3))
+
+
 def test_walk_check_runs_every_command_and_writes_a_table(tmp_path):
     from glad_rl.eval.walk import write_walk_results
 

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import torch
-from tensordict import TensorDictBase
+from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
@@ -101,7 +101,7 @@ def run_walk(policy: TensorDictModuleBase, env: EnvBase, vx: float, cfg: WalkChe
     settle = math.ceil(cfg.settle_s / dt - 1e-9)
     w = _Window(n, dev)
     env.set_seed(cfg.seed)
-    td = env.reset()
+    td = env.reset(_reset_input(env, cfg))
     w.spawn_xy = td.get("base_pos_w")[:, :2].clone()
     w.last_xy = w.spawn_xy.clone()
     for t in range(steps):
@@ -123,6 +123,14 @@ def run_walk(policy: TensorDictModuleBase, env: EnvBase, vx: float, cfg: WalkChe
         "stance_slip": s["slip"] / s["stance"] if s["stance"] else math.nan,
     }
     return WalkResult(float(vx), n, fallen, metrics)
+
+
+def _reset_input(env: EnvBase, cfg: WalkCheckConfig) -> TensorDict | None:
+    """On the layout, the env's ``terrain_level`` reset input putting every robot on ``cfg.level``."""
+    if cfg.terrain != "layout":
+        return None
+    level = torch.full(env.batch_size, cfg.level, dtype=torch.long, device=env.device)
+    return TensorDict({"terrain_level": level}, batch_size=env.batch_size, device=env.device)
 
 
 def _accumulate(w: _Window, nxt: TensorDictBase, vx: float, dt: float, measuring: bool) -> None:
