@@ -43,3 +43,20 @@ def test_write_tables(tmp_path):
     assert data["runs"][0]["touchdowns"] == 3
     with pytest.raises(ValueError, match="no course runs"):
         write_tables([], tmp_path)
+
+
+def test_results_json_is_valid_json_when_a_mean_is_over_nothing(tmp_path):
+    """A run without robots has no success rate (NaN): results.json says null, never a bare NaN."""
+    runs = [*_runs(), CourseRun("empty", "a", 0, np.zeros(0, bool))]
+    paths = write_tables(runs, tmp_path)
+    data = json.loads(paths["results.json"].read_text(),
+                      parse_constant=lambda c: pytest.fail(f"results.json holds a bare {c}"))
+    assert data["success"]["empty"]["a"]["mean_pct"] is None
+    assert data["success"]["glad"]["a"]["mean_pct"] == 75.0
+
+
+def test_strict_json_turns_every_non_finite_float_into_null():
+    from glad_rl.eval.tables import strict_json
+
+    text = strict_json({"a": float("nan"), "b": [1.0, float("inf"), np.float64("nan")], "c": (2, "x")})
+    assert json.loads(text) == {"a": None, "b": [1.0, None, None], "c": [2, "x"]}

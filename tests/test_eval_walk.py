@@ -3,13 +3,23 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 import torch
+from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from glad_rl.envs import make_env
-from glad_rl.eval.walk import WALK_METRICS, WalkCheckConfig, run_walk, walk_check, walk_markdown
+from glad_rl.envs.observations import CRITIC_PROPRIO_DIM
+from glad_rl.eval.walk import (
+    WALK_METRICS,
+    WalkCheckConfig,
+    run_walk,
+    walk_check,
+    walk_markdown,
+    write_walk_results,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -37,11 +47,57 @@ def test_a_standing_robot_neither_walks_nor_falls():
     assert m["yaw_drift"] < 0.1 and m["stance_slip"] < 0.05
 
 
-def test_a_robot_that_cannot_hold_itself_up_falls():
-    """At the 10 Hz training gains the PD alone folds within about a second (glad_rl.envs.robots.g1)."""
+def test_a_robot_that_cannot_hold_itself_up_falls(tmp_path):
+    """At the 10 Hz training gains the PD alone folds within about a second (glad_rl.envs.robots.g1).
+    With every robot down there is no speed to report: NaN, '-' in the table, null in walk.json."""
     env = make_env(num_envs=2, terrain="flat", seed=0, fixed_command=(0.5, 0.0, 0.0), episode_length_s=4.0)
     r = run_walk(zero_policy(), env, 0.5, WalkCheckConfig(num_robots=2, duration_s=3.0, settle_s=0.2))
-    assert r.fallen == 2 and r.metrics["fall_rate"] == 1.0
+    assert r.fallen == 2 and r.standing == 0 and r.metrics["fall_rate"] == 1.0
+    gait = [k for k in WALK_METRICS if k not in ("fall_rate", "distance")]
+    assert all(math.isnan(r.metrics[k]) for k in gait) and r.metrics["distance"] > 0
+    row = walk_markdown([r]).splitlines()[2].split(" | ")
+    assert row[1] == "0/2" and row[2] == "-"  # stayed up, forward_speed
+    text = write_walk_results([r], tmp_path, {"checkpoint": "scripted"}).read_text()
+    saved = json.loads(text, parse_constant=lambda c: pytest.fail(f"walk.json holds a bare {c}"))
+    assert saved["results"][0]["metrics"]["forward_speed"] is None
+    assert saved["results"][0]["standing"] == 0 and saved["results"][0]["metrics"]["fall_rate"] == 1.0
+
+
+class ScriptedEnv:
+    """Two robots on a script: robot 0 stands still, robot 1 runs at 2 m/s and falls at step 5."""
+
+    dt, batch_size, device = 0.02, torch.Size([2]), torch.device("cpu")
+
+    def __init__(self):
+        self.t = 0
+
+    def set_seed(self, seed):
+        pass
+
+    def reset(self, td=None):
+        self.t = 0
+        return TensorDict({"base_pos_w": torch.zeros(2, 3)}, batch_size=[2])
+
+    def step_and_maybe_reset(self, td):
+        self.t += 1
+        critic = torch.zeros(2, CRITIC_PROPRIO_DIM)
+        critic[1, 0] = 2.0  # base-frame forward velocity of robot 1
+        pos = torch.tensor([[0.0, 0.0, 0.75], [2.0 * 0.02 * self.t, 0.0, 0.75]])
+        nxt = TensorDict({"terminated": torch.tensor([[False], [self.t == 5]]), "critic_proprio": critic,
+                          "base_pos_w": pos, "foot_pos_w": torch.zeros(2, 2, 3),
+                          "foot_contact": torch.ones(2, 2, dtype=torch.bool),
+                          "touchdown": torch.zeros(2, 2, dtype=torch.bool)}, batch_size=[2])
+        return TensorDict({"next": nxt}, batch_size=[2]), TensorDict({"base_pos_w": pos}, batch_size=[2])
+
+
+def test_speeds_are_over_the_robots_that_stayed_up():
+    """The robot that ran at 2 m/s and fell does not lift the forward speed of the one that stood."""
+    cfg = WalkCheckConfig(num_robots=2, duration_s=0.2, settle_s=0.0)
+    r = run_walk(lambda td: td, ScriptedEnv(), 1.0, cfg)
+    assert (r.robots, r.fallen, r.standing) == (2, 1, 1) and r.metrics["fall_rate"] == 0.5
+    assert r.metrics["forward_speed"] == 0.0 and r.metrics["tracking_error"] == pytest.approx(1.0)
+    assert r.metrics["distance"] == pytest.approx(2.0 * 0.02 * 5 / 2)  # robot 1 counted where it fell
+    assert walk_markdown([r]).splitlines()[2].split(" | ")[1] == "1/2"
 
 
 def test_the_layout_level_goes_in_through_the_terrain_level_reset_input():
@@ -58,13 +114,11 @@ def test_the_layout_level_goes_in_through_the_terrain_level_reset_input():
 
 
 def test_walk_check_runs_every_command_and_writes_a_table(tmp_path):
-    from glad_rl.eval.walk import write_walk_results
-
     cfg = WalkCheckConfig(commands=(0.5, 1.5), num_robots=2, duration_s=0.4, settle_s=0.1)
     results = walk_check(zero_policy(), lambda vx: stand_env(vx, n=2), cfg)
     assert [r.command_vx for r in results] == [0.5, 1.5]
     table = walk_markdown(results)
-    assert table.count("\n") == 4 and "tracking_error (m/s)" in table
+    assert table.count("\n") == 4 and "tracking_error (m/s)" in table and "| 2/2 |" in table
     path = write_walk_results(results, tmp_path, {"checkpoint": "scripted"})
     saved = json.loads(path.read_text())
     assert saved["meta"]["checkpoint"] == "scripted" and len(saved["results"]) == 2

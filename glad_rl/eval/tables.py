@@ -41,6 +41,20 @@ class CourseRun:
         return float(np.mean(self.success)) if len(self.success) else float("nan")
 
 
+def strict_json(obj) -> str:
+    """``obj`` as indented, valid JSON: every NaN or infinite float (a mean over nothing) becomes ``null``
+    (Python's ``json`` would write a bare ``NaN``, which JSON does not have)."""
+    def clean(x):
+        if isinstance(x, float):
+            return x if math.isfinite(x) else None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(obj), indent=2, allow_nan=False)
+
+
 def _labels(runs: list[CourseRun]) -> list[str]:
     return list(dict.fromkeys(r.label for r in runs))
 
@@ -152,5 +166,5 @@ def write_tables(runs: list[CourseRun], out_dir: str | Path, meta: dict | None =
                   "successes": int(np.sum(r.success)), "failure_counts": r.failure_counts,
                   "touchdowns": int(len(next(iter(r.metrics.values()), [])))} for r in runs],
     }
-    paths["results.json"].write_text(json.dumps(record, indent=2))
+    paths["results.json"].write_text(strict_json(record))
     return paths

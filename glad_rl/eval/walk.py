@@ -2,10 +2,10 @@
 
 N robots per command run a fixed forward command ``(vx, 0, 0)`` (no heading controller) for a fixed
 time with the policy's mean action, on flat ground or on one level of the stage-1 curriculum layout.
-Each robot counts on its first episode only: once it falls (any termination) it is out, and so are
-the steps after. After a settle time the check reports, per command:
+Each robot counts on its first episode only: once it falls (any termination) it is out. After a settle
+time the check reports, per command, how many robots stayed up (``WalkResult.standing``) and:
 
-- ``forward_speed`` (m/s): mean base-frame forward velocity of standing robots;
+- ``forward_speed`` (m/s): mean base-frame forward velocity;
 - ``tracking_error`` (m/s): mean ``|v_xy - (vx, 0)|`` in the base frame;
 - ``yaw_drift`` (rad): mean ``|heading change|`` over the measured window, from the base yaw rate;
 - ``fall_rate``: share of robots that terminated before the end;
@@ -13,13 +13,16 @@ the steps after. After a settle time the check reports, per command:
 - ``air_time`` (s): mean swing duration of the touchdowns in the window;
 - ``stance_slip`` (m/s): mean horizontal foot speed while the foot stays in contact.
 
+Every metric but ``fall_rate`` and ``distance`` is over the robots that stayed up to the end: a falling
+robot's speed says nothing about walking. With none up they are NaN: ``-`` in the table, ``null`` in
+``walk.json``.
+
 Everything is read from the env's outputs (``critic_proprio`` for the velocities, ``foot_pos_w``,
 ``foot_contact``, ``touchdown``, ``base_pos_w``); nothing reaches into the physics.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -32,13 +35,16 @@ from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.envs.observations import critic_base_velocities
+from glad_rl.eval.tables import strict_json
 
 __all__ = ["WalkCheckConfig", "WalkResult", "run_walk", "walk_check", "walk_markdown", "write_walk_results",
-           "WALK_METRICS"]
+           "WALK_METRICS", "ALL_ROBOT_METRICS"]
 
 #: Reported metrics, in table order, with their units.
 WALK_METRICS = {"forward_speed": "m/s", "tracking_error": "m/s", "yaw_drift": "rad", "fall_rate": "",
                 "distance": "m", "air_time": "s", "stance_slip": "m/s"}
+#: The metrics over every robot; the others are over the robots that stayed up.
+ALL_ROBOT_METRICS = ("fall_rate", "distance")
 
 
 @dataclass
@@ -76,14 +82,19 @@ class WalkResult:
     fallen: int
     metrics: dict[str, float] = field(default_factory=dict)
 
+    @property
+    def standing(self) -> int:
+        """Robots that stayed up to the end: the ones the gait metrics are over."""
+        return self.robots - self.fallen
+
 
 class _Window:
-    """Running sums of one command's run (robots on their first episode only)."""
+    """Running per-robot sums of one command's run (robots on their first episode only)."""
 
     def __init__(self, n: int, device: torch.device):
         z = dict(device=device)
         self.alive = torch.ones(n, dtype=torch.bool, **z)
-        self.sums = {k: torch.zeros((), **z) for k in
+        self.sums = {k: torch.zeros(n, **z) for k in
                      ("speed", "err", "steps", "air", "touchdowns", "slip", "stance")}
         self.heading = torch.zeros(n, **z)
         self.air = torch.zeros(n, 2, **z)  # s each foot has been off the ground, through the last step
@@ -111,16 +122,21 @@ def run_walk(policy: TensorDictModuleBase, env: EnvBase, vx: float, cfg: WalkChe
         _accumulate(w, step.get("next"), vx, dt, measuring=t >= settle)
         if progress is not None:
             progress(1)
-    s = {k: float(v) for k, v in w.sums.items()}
-    fallen = int((~w.alive).sum())
+    up = w.alive
+    s = {k: float(v[up].sum()) for k, v in w.sums.items()}  # the robots that stayed up
+
+    def ratio(num: str, den: str) -> float:
+        return s[num] / s[den] if s[den] else math.nan
+
+    fallen = int((~up).sum())
     metrics = {
-        "forward_speed": s["speed"] / s["steps"] if s["steps"] else math.nan,
-        "tracking_error": s["err"] / s["steps"] if s["steps"] else math.nan,
-        "yaw_drift": float(w.heading[w.alive].abs().mean()) if w.alive.any() else math.nan,
+        "forward_speed": ratio("speed", "steps"),
+        "tracking_error": ratio("err", "steps"),
+        "yaw_drift": float(w.heading[up].abs().mean()) if up.any() else math.nan,
         "fall_rate": fallen / n,
         "distance": float((w.last_xy - w.spawn_xy).norm(dim=-1).mean()),
-        "air_time": s["air"] / s["touchdowns"] if s["touchdowns"] else math.nan,
-        "stance_slip": s["slip"] / s["stance"] if s["stance"] else math.nan,
+        "air_time": ratio("air", "touchdowns"),
+        "stance_slip": ratio("slip", "stance"),
     }
     return WalkResult(float(vx), n, fallen, metrics)
 
@@ -146,18 +162,18 @@ def _accumulate(w: _Window, nxt: TensorDictBase, vx: float, dt: float, measuring
     if measuring:
         m = alive.float()
         cmd = torch.tensor([vx, 0.0], device=lin.device)
-        w.sums["speed"] += (lin[:, 0] * m).sum()
-        w.sums["err"] += ((lin - cmd).norm(dim=-1) * m).sum()
-        w.sums["steps"] += m.sum()
+        w.sums["speed"] += lin[:, 0] * m
+        w.sums["err"] += (lin - cmd).norm(dim=-1) * m
+        w.sums["steps"] += m
         w.heading += yaw_rate * dt * m
         touchdown = nxt.get("touchdown") & alive[:, None]
-        w.sums["air"] += (swing * touchdown).sum()
-        w.sums["touchdowns"] += touchdown.sum()
+        w.sums["air"] += (swing * touchdown).sum(-1)
+        w.sums["touchdowns"] += touchdown.sum(-1)
         if w.prev_foot is not None:
             still = contact & w.prev_contact & alive[:, None]
             speed = (foot[..., :2] - w.prev_foot[..., :2]).norm(dim=-1) / dt
-            w.sums["slip"] += (speed * still).sum()
-            w.sums["stance"] += still.sum()
+            w.sums["slip"] += (speed * still).sum(-1)
+            w.sums["stance"] += still.sum(-1)
     w.prev_foot, w.prev_contact = foot.clone(), contact.clone()
     w.alive = alive
 
@@ -185,20 +201,24 @@ def walk_check(policy: TensorDictModuleBase, make_env: Callable[[float], EnvBase
 
 
 def walk_markdown(results: Sequence[WalkResult]) -> str:
-    """The results as a markdown table, one row per command."""
-    head = ["vx cmd (m/s)"] + [f"{k} ({u})" if u else k for k, u in WALK_METRICS.items()]
+    """The results as a markdown table, one row per command; ``stayed up`` counts the robots the gait
+    metrics are over, and a metric with no robot to be over reads ``-``."""
+    head = ["vx cmd (m/s)", "stayed up"] + [f"{k} ({u})" if u else k for k, u in WALK_METRICS.items()]
     lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
     for r in results:
-        cells = [f"{r.command_vx:.2f}"] + [f"{r.metrics[k]:.3f}" for k in WALK_METRICS]
+        cells = [f"{r.command_vx:.2f}", f"{r.standing}/{r.robots}"]
+        cells += ["-" if math.isnan(r.metrics[k]) else f"{r.metrics[k]:.3f}" for k in WALK_METRICS]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def write_walk_results(results: Sequence[WalkResult], out_dir: str | Path, meta: dict) -> Path:
-    """``walk.json`` (``meta`` + per-command results) and ``walk.md`` under ``out_dir``; returns the JSON."""
+    """``walk.json`` (``meta`` + per-command results, each with its ``standing`` count; strict JSON, a
+    metric without robots is ``null``) and ``walk.md`` under ``out_dir``; returns the JSON."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "walk.md").write_text(walk_markdown(results))
     path = out / "walk.json"
-    path.write_text(json.dumps({"meta": meta, "results": [asdict(r) for r in results]}, indent=2))
+    records = [{**asdict(r), "standing": r.standing} for r in results]
+    path.write_text(strict_json({"meta": meta, "results": records}))
     return path
