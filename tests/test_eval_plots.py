@@ -26,6 +26,33 @@ def test_plot_attention_from_a_fresh_encoder(tmp_path):
         plot_attention([], tmp_path / "x.png")
 
 
+@pytest.mark.parametrize("n_panels", [1, 2, 4])
+def test_the_legend_fits_the_picture_below_the_panels(n_panels):
+    """A single panel is narrower than the four legend entries in one row: the legend wraps instead of
+    being clipped at the picture's edges, and sits below every panel."""
+    import matplotlib.pyplot as plt
+
+    from glad_rl.eval.plots import attention_figure
+
+    xs = torch.linspace(-0.6, 1.0, 33)[:, None].expand(33, 21)
+    ys = torch.linspace(-0.5, 0.5, 21)[None, :].expand(33, 21)
+    map_b = torch.stack([xs, ys, torch.zeros(33, 21)], -1).numpy()
+    panel = AttentionPanel("flat ground", map_b, map_b[::2, ::2, :2].reshape(-1, 2),
+                           global_weights=np.full(187, 1 / 187), local_indices=np.arange(32),
+                           local_weights=np.full(32, 1 / 32), feet_xy=np.array([[0.1, 0.12], [-0.05, -0.12]]))
+    fig = attention_figure([panel] * n_panels)
+    try:
+        renderer = fig.canvas.get_renderer()
+        (legend,) = fig.legends
+        box = legend.get_window_extent(renderer)
+        assert [t.get_text() for t in legend.get_texts()] == ["base", "global", "local", "feet"]
+        assert box.x0 >= 0 and box.x1 <= fig.bbox.width and box.y0 >= 0
+        assert all(box.y1 <= ax.get_window_extent(renderer).y0 for ax in fig.axes if ax.get_visible()
+                   and ax.axison)
+    finally:
+        plt.close(fig)
+
+
 @pytest.mark.slow
 def test_plot_attention_recipe_smoke(tmp_path):
     import recipes.plot_attention as recipe

@@ -14,6 +14,7 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on the CI or GPU machines
+import matplotlib.figure  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
@@ -24,6 +25,7 @@ LOCAL_COLOUR = "red"  # paper, Fig. 7: red = local attention
 MAX_MARKER_PT2 = {"global": 80.0, "local": 40.0}
 MAX_ALPHA = {"global": 0.75, "local": 1.0}  # global markers stay translucent so the terrain shows
 MIN_HEIGHT_SPAN_M = 0.3  # grey scale spans at least this, so sensor noise on flat ground stays grey
+FIGURE_DPI = 120
 
 
 @dataclass
@@ -70,8 +72,19 @@ def _markers(ax, xy: np.ndarray, weights: np.ndarray, colour: str, label: str) -
 
 
 def plot_attention(panels: list[AttentionPanel], path: str | Path, columns: int = 4) -> Path:
-    """Draw ``panels`` in a grid and save the picture at ``path`` (format from its suffix, e.g. PNG);
-    returns the path."""
+    """Draw ``panels`` in a grid (:func:`attention_figure`) and save the picture at ``path`` (format from
+    its suffix, e.g. PNG); returns the path."""
+    fig = attention_figure(panels, columns)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=FIGURE_DPI)
+    plt.close(fig)
+    return path
+
+
+def attention_figure(panels: list[AttentionPanel], columns: int = 4) -> matplotlib.figure.Figure:
+    """The figure :func:`plot_attention` saves: ``panels`` in a grid of ``columns``, one legend below them,
+    in as many rows as the figure's width needs (a single panel is narrower than the four entries)."""
     if not panels:
         raise ValueError("no attention panels to plot")
     if columns < 1:
@@ -102,14 +115,21 @@ def plot_attention(panels: list[AttentionPanel], path: str | Path, columns: int 
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.04, 1, 1))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    _legend_below(fig, *axes.flat[0].get_legend_handles_labels())
+    return fig
+
+
+def _legend_below(fig, handles: list, labels: list[str]) -> None:
+    """One legend at the bottom of ``fig``, in the most columns that fit its width, with the panels laid
+    out above it."""
+    renderer = fig.canvas.get_renderer()
+    for ncol in range(len(labels), 0, -1):
+        legend = fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=8, frameon=False)
+        if legend.get_window_extent(renderer).width <= fig.bbox.width or ncol == 1:
+            break
+        legend.remove()
+    height = legend.get_window_extent(renderer).height / fig.bbox.height
+    fig.tight_layout(rect=(0, height, 1, 1))
 
 
 def collect_panels(module, probe, env, titles: list[str], steps: int, robots: list[int] | None = None,
