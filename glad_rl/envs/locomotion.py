@@ -29,12 +29,10 @@ from glad_rl.envs.threads import single_threaded_torch
 
 __all__ = ["G1LocomotionEnv", "make_env"]
 
-_SPAWN_CLEARANCE = 0.005  # m above the nominal stand height, so the feet start just touching
 #: (6, 2) m: where a foot's terrain height is read around its sole site (mjlab's foot height scan: a 3 cm
 #: ring of 6 rays, the height above the highest hit).
 _FOOT_RING = torch.stack([0.03 * torch.tensor([math.cos(a), math.sin(a)])
                           for a in (k * math.pi / 3 for k in range(6))])
-
 
 class G1LocomotionEnv(EnvBase):
     """Batched G1 locomotion env (``batch_size=[num_envs]``) on ``backend.device``.
@@ -252,7 +250,7 @@ class G1LocomotionEnv(EnvBase):
         """Spawn states (qpos (N, nq), qvel (N, nv)) from the draws (:meth:`TerrainScene.draw_spawn`, U(0, 1)
         joint offsets (N, 29)); records the masked envs' spawn xy and lane headings."""
         xy, yaw = self.scene.spawn(self.levels, self.types, spawn_draws)
-        z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + _SPAWN_CLEARANCE
+        z = self.scene.sampler.sample(xy) + g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE
         half = 0.5 * yaw
         zero = torch.zeros_like(half)
         quat = torch.stack((torch.cos(half), zero, zero, torch.sin(half)), -1)
