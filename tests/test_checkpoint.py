@@ -230,7 +230,6 @@ def assert_equal_trees(a, b, where="") -> None:
 def test_version_1_checkpoints_resume_like_version_2(tmp_path, one_torch_thread):
     """A checkpoint in the version-1 layout (also the pre-data-parallel one: no rank_states, every CUDA
     device's RNG state) resumes into exactly the state its version-2 twin resumes into."""
-    from glad_rl.training.checkpoint import trainer_snapshot
 
     first = build_trainer(curriculum_cfg(tmp_path / "run"))
     old = {}
@@ -247,7 +246,7 @@ def test_version_1_checkpoints_resume_like_version_2(tmp_path, one_torch_thread)
     for name, path in files.items():
         trainer = build_trainer(curriculum_cfg(tmp_path / name, iterations=2))
         trainer.resume(str(path))
-        resumed[name] = {k: v for k, v in trainer_snapshot(trainer).items() if k != "config"}
+        resumed[name] = {k: v for k, v in trainer.state_dict().items() if k != "config"}
         trainer.train(progress=False, on_iteration=lambda i, m, n=name: logs.setdefault(
             n, [m[k] for k in ("reward_per_step", "kl", "loss_critic", "terrain_level")]))
     assert resumed["v2"]["iteration"] == 1
@@ -267,3 +266,45 @@ def test_unknown_versions_and_incomplete_version_1_files_are_refused(tmp_path):
     torch.save({"format": "glad_rl.ppo_checkpoint", "version": 1, "encoder": "glad"}, old)
     with pytest.raises(ValueError, match=r"not a complete glad_rl checkpoint: missing \['stage'"):
         load_checkpoint(old)
+
+
+# ------------------------------------------------------------------------ the trainer's state in and out
+def test_checkpoint_module_imports_nothing_of_the_trainer():
+    import ast
+    from pathlib import Path
+
+    import glad_rl.training.checkpoint as checkpoint
+
+    tree = ast.parse(Path(checkpoint.__file__).read_text())
+    imported = [n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    imported += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    assert not [m for m in imported if m and "trainer" in m], imported
+
+
+def test_trainer_state_dict_round_trips_in_memory(trained, tmp_path, one_torch_thread):
+    trainer, path = trained
+    state = trainer.state_dict()
+    assert_equal_trees({k: v for k, v in state.items() if k != "rank_states"},
+                       {k: v for k, v in load_checkpoint(path).items()
+                        if k not in ("rank_states", "format", "version")})
+    cfg = small_demo_config(num_envs=2, iterations=3, out=str(tmp_path / "b"),
+                            ppo=PPOConfig(steps_per_env=4, epochs=1, minibatches=2))
+    other = build_trainer(cfg)
+    other.load_state_dict(state, mode="init")
+    assert other.iteration == 0 and not other.optimizer.state_dict()["state"]
+    assert all(torch.equal(v, state["actor"][k]) for k, v in other.actor.state_dict().items()
+               if torch.is_tensor(v))
+    other.load_state_dict(state)  # mode="resume" is the default
+    assert other.iteration == 1
+    again = other.state_dict()
+    # The env's generator has moved on: a resumed run starts fresh episodes.
+    assert_equal_trees({k: v for k, v in again.items() if k not in ("config", "rank_states")},
+                       {k: v for k, v in state.items() if k not in ("config", "rank_states")})
+    (mine,), (saved,) = again["rank_states"], state["rank_states"]
+    assert_equal_trees(mine["rng"]["minibatch"], saved["rng"]["minibatch"])
+    assert_equal_trees(mine["module_extra_state"], saved["module_extra_state"])
+    assert_equal_trees(mine["env"][0]["_extra_state"]["levels"], saved["env"][0]["_extra_state"]["levels"])
+    with pytest.raises(ValueError, match="mode must be 'resume' or 'init', got 'warm'"):
+        other.load_state_dict(state, mode="warm")
+    with pytest.raises(ValueError, match="holds a 'ame' policy, this trainer's encoder is 'glad'"):
+        other.load_state_dict({**state, "encoder": "ame"})

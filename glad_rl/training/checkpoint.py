@@ -1,10 +1,12 @@
-"""PPO checkpoints: the file format and its versions, retention, and a trainer's state in and out of it.
+"""PPO checkpoint files: the format and its versions, retention, atomic writes.
 
-As in rsl_rl's runner, every object saves and loads itself (``state_dict`` / ``load_state_dict``): the
-actor and critic (GLAD's Gumbel generators travel as their extra state), the normalisers, the optimiser
-(with the adapted lr), and the env with its curriculum (their generators and the terrain levels, as
-extra state: torchrl's pattern, as in its ``VecNorm``). The trainer adds the iteration and its own random
-streams. Everything is plain tensors / dicts / str / ints, so ``torch.load(weights_only=True)`` reads it.
+What goes into a checkpoint is :meth:`glad_rl.training.PPOTrainer.state_dict`, composed from the state
+dicts of the trainer's parts (as torchrl's ``Trainer`` composes its checkpoint): the actor and critic (GLAD's
+Gumbel generators travel as their extra state), the normalisers, the optimiser (with the adapted lr), and
+the env with its curriculum (their generators and the terrain levels, as extra state: torchrl's pattern, as
+in its ``VecNorm``), plus the iteration and the trainer's own random streams. Everything is plain tensors /
+dicts / str / ints, so ``torch.load(weights_only=True)`` reads it. This module reads and writes such
+dicts and knows nothing of the trainer.
 
 Version 2, the one written:
 
@@ -12,8 +14,9 @@ Version 2, the one written:
 - ``actor``, ``critic``, ``actor_norm``, ``critic_norm``, ``optimizer``: state dicts, identical on every
   rank of a data-parallel run;
 - ``world_size`` and ``rank_states``, one per rank: ``rng`` (``torch``, the trainer's device's
-  ``torch_cuda``, ``minibatch``), ``env`` (the state dicts of :func:`env_layers`, outermost first) and
-  ``module_extra_state`` (that rank's Gumbel generators, by ``"actor." / "critic."`` state-dict key).
+  ``torch_cuda``, ``minibatch``), ``env`` (the state dicts of the env's layers, outermost first: each
+  ``TransformedEnv``'s transform, then the base env) and ``module_extra_state`` (that rank's Gumbel
+  generators, by ``"actor." / "critic."`` state-dict key, :func:`extra_states`).
 
 Version 1 is read too (:func:`load_checkpoint` upgrades it in memory, see ``_upgrade_v1``).
 """
@@ -24,15 +27,9 @@ import os
 import pickle
 import re
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
-
-if TYPE_CHECKING:
-    from torchrl.envs import EnvBase
-
-    from glad_rl.training.trainer import PPOTrainer
 
 CHECKPOINT_FORMAT = "glad_rl.ppo_checkpoint"
 CHECKPOINT_VERSION = 2
@@ -112,7 +109,7 @@ def prune_checkpoints(directory: str | os.PathLike, newest: int, keep_last: int,
 
 
 def write_run_checkpoint(snapshot: dict, out: str | os.PathLike, keep_last: int, keep_every: int) -> Path:
-    """Write ``snapshot`` (:func:`trainer_snapshot`) as ``iter_XXXXXX.pt`` and ``last.pt`` under
+    """Write ``snapshot`` (a trainer's ``state_dict()``) as ``iter_XXXXXX.pt`` and ``last.pt`` under
     ``<out>/checkpoints``, then drop what :func:`prune_checkpoints` does not keep; returns the first."""
     directory = checkpoint_dir(out)
     path = save_checkpoint(snapshot, directory / iteration_checkpoint_name(snapshot["iteration"]))
@@ -179,7 +176,7 @@ def _upgrade_v1(state: dict, path: Path) -> dict:
     state = dict(state)
     top = {"rng": state.pop("rng"), "curriculum_levels": state.pop("curriculum_levels", None)}
     ranks = state.pop("rank_states", None) or [top]
-    own_extra = _extra_states(state["actor"], state["critic"])
+    own_extra = extra_states(state["actor"], state["critic"])
     try:
         state["rank_states"] = [_upgrade_v1_rank(rank, own_extra) for rank in ranks]
     except (KeyError, TypeError) as err:
@@ -207,31 +204,7 @@ def _upgrade_v1_rank(rank: dict, own_extra: dict) -> dict:
             "module_extra_state": rank.get("module_extra_state", own_extra)}
 
 
-# ------------------------------------------------------------------------------------ trainer state
-def env_layers(env: EnvBase) -> list[nn.Module]:
-    """The env's modules that hold run state, outermost first: the transform of each ``TransformedEnv``
-    layer (torchrl's ``TransformedEnv.state_dict`` is its transform's alone), then the base env."""
-    from torchrl.envs import TransformedEnv  # here: reading a checkpoint needs torch only
-
-    layers = []
-    while isinstance(env, TransformedEnv):
-        layers.append(env.transform)
-        env = env.base_env
-    return [*layers, env]
-
-
-def _host(tree):
-    """``tree`` (nested dicts / lists / tuples) with every tensor detached and cloned into host memory."""
-    if torch.is_tensor(tree):
-        return tree.detach().cpu().clone()
-    if isinstance(tree, dict):
-        return {k: _host(v) for k, v in tree.items()}
-    if isinstance(tree, list | tuple):
-        return type(tree)(_host(v) for v in tree)
-    return tree
-
-
-def _extra_states(actor: nn.Module | dict, critic: nn.Module | dict) -> dict:
+def extra_states(actor: nn.Module | dict, critic: nn.Module | dict) -> dict:
     """The non-tensor state of the actor and critic (modules or their state dicts) by ``"actor." /
     "critic."`` state-dict key: GLAD's Gumbel generators (per device), which are per rank, not
     replicated."""
@@ -240,96 +213,3 @@ def _extra_states(actor: nn.Module | dict, critic: nn.Module | dict) -> dict:
         sd = sd.state_dict() if isinstance(sd, nn.Module) else sd
         out.update({f"{prefix}.{k}": v for k, v in sd.items() if k.endswith("_extra_state")})
     return out
-
-
-def _rank_state(trainer: PPOTrainer) -> dict:
-    """This rank's own state, host copies: the trainer's random streams, the env's state dicts and the
-    actor's and critic's Gumbel generators."""
-    rng = {"torch": torch.get_rng_state(), "minibatch": trainer.minibatch_rng.get_state()}
-    if trainer.device.type == "cuda":
-        rng["torch_cuda"] = torch.cuda.get_rng_state(trainer.device)
-    return _host({"rng": rng, "env": [layer.state_dict() for layer in env_layers(trainer.env)],
-                  "module_extra_state": _extra_states(trainer.actor, trainer.critic)})
-
-
-def trainer_snapshot(trainer: PPOTrainer) -> dict:
-    """Everything a resumed run needs, as host copies (the version-2 layout, without the format tag).
-
-    Collective in a data-parallel run (rank 0 gathers every rank's state); the other ranks get only
-    ``{"iteration": ...}``, since only rank 0 writes.
-    """
-    rank_states = trainer.dist.gather_objects(_rank_state(trainer))
-    if not trainer.dist.is_main:
-        return {"iteration": trainer.iteration}
-    cfg = trainer.cfg
-    return {"encoder": cfg.encoder, "stage": cfg.stage, "iteration": trainer.iteration,
-            "action_dim": int(trainer.env.action_spec.shape[-1]), "config": cfg.to_dict(),
-            **_host({name: getattr(trainer, name).state_dict()
-                     for name in ("actor", "critic", "actor_norm", "critic_norm", "optimizer")}),
-            "world_size": trainer.dist.world_size, "rank_states": rank_states}
-
-
-def _load_weights(trainer: PPOTrainer, state: dict, extra_states: dict | None) -> None:
-    """Actor, critic and normaliser weights of ``state``; ``extra_states`` (:func:`_extra_states`) replace
-    its (rank 0's) Gumbel generator states, so a rank other than 0 keeps its own stream."""
-    sds = {"actor": dict(state["actor"]), "critic": dict(state["critic"])}
-    for key, value in (extra_states or {}).items():
-        prefix, k = key.split(".", 1)
-        sds[prefix][k] = value
-    trainer.actor.load_state_dict(sds["actor"])
-    trainer.critic.load_state_dict(sds["critic"])
-    trainer.actor_norm.load_state_dict(state["actor_norm"])
-    trainer.critic_norm.load_state_dict(state["critic_norm"])
-
-
-def init_trainer_from(trainer: PPOTrainer, path: str | os.PathLike) -> None:
-    """Start from another run's policy: its actor, critic and normalisers (fresh optimiser, iteration 0,
-    the env's own levels and generators)."""
-    own = None if trainer.dist.is_main else _extra_states(trainer.actor, trainer.critic)
-    _load_weights(trainer, load_checkpoint(path, encoder=trainer.cfg.encoder), own)
-    trainer.sync_replicas()
-
-
-def resume_trainer(trainer: PPOTrainer, path: str | os.PathLike) -> None:
-    """Continue the run saved at ``path``: weights, optimiser, lr, random streams, env state, iteration.
-
-    Exact when the run had as many ranks as this one (one, or N under torchrun). A checkpoint of N ranks
-    resumes on M: the replicated state (weights, optimiser, lr, normalisers, iteration) is always exact;
-    ranks below min(N, M) continue their own saved random streams, Gumbel draws and terrain levels; ranks
-    from N on keep the fresh ones they were built with (seed + rank, initial levels); saved ranks from M
-    on are dropped. Every env then starts a fresh episode.
-    """
-    state = load_checkpoint(path, encoder=trainer.cfg.encoder)
-    dist, saved = trainer.dist, state["rank_states"]
-    own = saved[dist.rank] if dist.rank < len(saved) else None
-    # A rank without saved state keeps its own fresh Gumbel stream rather than rank 0's.
-    extra = _extra_states(trainer.actor, trainer.critic) if own is None else own["module_extra_state"]
-    _load_weights(trainer, state, extra)
-    trainer.optimizer.load_state_dict(state["optimizer"])
-    if dist.is_main and len(saved) != dist.world_size:
-        print(f"resuming a {len(saved)}-rank checkpoint on {dist.world_size} rank(s): weights, optimiser and "
-              "normalisers are exact; per-rank random streams and terrain levels are kept for ranks < "
-              f"{min(len(saved), dist.world_size)} only", flush=True)
-    if own is not None:
-        _load_rank_state(trainer, own, path)
-    trainer.iteration = int(state["iteration"])
-    trainer.sync_replicas()
-    trainer.restart_episodes()
-
-
-def _load_rank_state(trainer: PPOTrainer, own: dict, path: str | os.PathLike) -> None:
-    rng = own["rng"]
-    torch.set_rng_state(rng["torch"])
-    if "torch_cuda" in rng and trainer.device.type == "cuda":
-        torch.cuda.set_rng_state(rng["torch_cuda"], trainer.device)
-    trainer.minibatch_rng.set_state(rng["minibatch"])
-    layers = env_layers(trainer.env)
-    names = [type(layer).__name__ for layer in layers]
-    if len(own["env"]) != len(layers):
-        raise ValueError(f"checkpoint {str(path)!r} holds the state of {len(own['env'])} env layer(s), this "
-                         f"env has {len(layers)} ({', '.join(names)})")
-    for layer, name, sd in zip(layers, names, own["env"], strict=True):
-        try:
-            layer.load_state_dict(sd)
-        except (RuntimeError, ValueError) as err:
-            raise ValueError(f"checkpoint {str(path)!r} does not fit this env's {name}: {err}") from None

@@ -1,5 +1,6 @@
-"""The PPO loop: collect on the env's device, GAE, clipped-PPO epochs, adaptive lr, logs; checkpoints
-through :mod:`.checkpoint`.
+"""The PPO loop: collect on the env's device, GAE, clipped-PPO epochs, adaptive lr, logs; the trainer's
+state in and out (:meth:`PPOTrainer.state_dict` / :meth:`PPOTrainer.load_state_dict`), written to files by
+:mod:`.checkpoint`.
 
 torchrl pieces: :class:`~torchrl.objectives.ClipPPOLoss` (objective, clipped value loss,
 entropy bonus), :class:`~torchrl.objectives.value.GAE` (advantages / value targets), torchrl
@@ -18,7 +19,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase, TensorDictSequential
-from torchrl.envs import EnvBase
+from torch import nn
+from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.objectives import ClipPPOLoss
 from torchrl.objectives.value import GAE
 
@@ -26,10 +28,9 @@ from glad_rl.collectors import make_collector
 from glad_rl.modules import compile_networks, replay_gumbel_noise, set_autocast, update_batchnorm_stats
 from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import (
-    init_trainer_from,
+    extra_states,
     last_checkpoint_path,
-    resume_trainer,
-    trainer_snapshot,
+    load_checkpoint,
     write_run_checkpoint,
 )
 from glad_rl.training.config import TrainConfig
@@ -70,8 +71,9 @@ class PPOTrainer:
         dist: this process's rank in a data-parallel run (:mod:`.distributed`); default: one process.
             Every rank builds its own trainer on its own envs; rank 0's parameters are broadcast here.
 
-    Checkpoints (:mod:`.checkpoint`) hold the state dicts of the actor, critic, normalisers, optimiser
-    and ``env`` (its generators and terrain levels), the trainer's random streams and the iteration.
+    :meth:`state_dict` composes the trainer's state from its parts' state dicts (actor, critic,
+    normalisers, optimiser, each env layer: its generators and terrain levels), its random streams and
+    the iteration; :mod:`.checkpoint` writes and reads it as a file.
     """
 
     def __init__(self, cfg: TrainConfig, env: EnvBase, actor: ProbabilisticTensorDictSequential,
@@ -255,7 +257,7 @@ class PPOTrainer:
         # (in a checkpoint write too). Ranks of a distributed run stop only between iterations, together
         # (request_stop), so need none.
         start = self.iteration
-        boundary = None if self.dist.active else trainer_snapshot(self)
+        boundary = None if self.dist.active else self.state_dict()
         try:
             while self.iteration < total:
                 metrics = self.train_iteration()
@@ -274,7 +276,7 @@ class PPOTrainer:
                 saved = self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total
                 if saved:
                     self.dist.check_replicas_equal(self._replicated())
-                snapshot = trainer_snapshot(self) if saved or boundary is not None else None
+                snapshot = self.state_dict() if saved or boundary is not None else None
                 boundary = snapshot  # before the write: an interrupt during it saves this iteration
                 if saved:
                     self.save(snapshot)
@@ -322,24 +324,157 @@ class PPOTrainer:
         self.collector.reset()
         self.episodes.reset()
 
-    # ------------------------------------------------------------------ checkpoints (.checkpoint)
+    # ------------------------------------------------------------------ state (checkpoints)
+    def _parts(self) -> dict[str, nn.Module | torch.optim.Optimizer]:
+        """The parts whose state is replicated on every rank, by checkpoint key."""
+        return {"actor": self.actor, "critic": self.critic, "actor_norm": self.actor_norm,
+                "critic_norm": self.critic_norm, "optimizer": self.optimizer}
+
+    def _rank_state(self) -> dict:
+        """This rank's own state, host copies: the random streams, each env layer's state dict and the
+        actor's and critic's Gumbel generators."""
+        rng = {"torch": torch.get_rng_state(), "minibatch": self.minibatch_rng.get_state()}
+        if self.device.type == "cuda":
+            rng["torch_cuda"] = torch.cuda.get_rng_state(self.device)
+        return _host({"rng": rng, "env": [layer.state_dict() for layer in env_layers(self.env)],
+                      "module_extra_state": extra_states(self.actor, self.critic)})
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs, as host copies: the parts' state dicts, every rank's own state,
+        the iteration and the config (the checkpoint's version-2 layout, :mod:`.checkpoint`, without its
+        format tag).
+
+        Collective in a data-parallel run (rank 0 gathers every rank's state); the other ranks get only
+        ``{"iteration": ...}``, since only rank 0 writes.
+        """
+        rank_states = self.dist.gather_objects(self._rank_state())
+        if not self.dist.is_main:
+            return {"iteration": self.iteration}
+        cfg = self.cfg
+        return {"encoder": cfg.encoder, "stage": cfg.stage, "iteration": self.iteration,
+                "action_dim": int(self.env.action_spec.shape[-1]), "config": cfg.to_dict(),
+                **_host({name: part.state_dict() for name, part in self._parts().items()}),
+                "world_size": self.dist.world_size, "rank_states": rank_states}
+
+    def load_state_dict(self, state: dict, mode: str = "resume") -> None:
+        """Load a :meth:`state_dict` (or a checkpoint from :func:`~.checkpoint.load_checkpoint`).
+
+        ``mode="resume"`` continues that run: weights, optimiser, lr, random streams, env state, iteration.
+        Exact when the run had as many ranks as this one (one, or N under torchrun). A state of N ranks
+        loads on M: the replicated state (weights, optimiser, lr, normalisers, iteration) is always exact;
+        ranks below min(N, M) continue their own saved random streams, Gumbel draws and terrain levels;
+        ranks from N on keep the fresh ones they were built with (seed + rank, initial levels); saved ranks
+        from M on are dropped. Every env then starts a fresh episode.
+
+        ``mode="init"`` starts from that run's policy: its actor, critic and normalisers (fresh optimiser,
+        iteration 0, the env's own levels and generators).
+
+        Raises:
+            ValueError: an unknown ``mode``, a state of another encoder, or env state that does not fit
+                this env.
+        """
+        if mode not in ("resume", "init"):
+            raise ValueError(f"mode must be 'resume' or 'init', got {mode!r}")
+        if state.get("encoder") != self.cfg.encoder:
+            raise ValueError(f"the state holds a {state.get('encoder')!r} policy, this trainer's encoder is "
+                             f"{self.cfg.encoder!r}")
+        dist = self.dist
+        if mode == "init":
+            own = None if dist.is_main else extra_states(self.actor, self.critic)
+            self._load_weights(state, own)
+            self.sync_replicas()
+            return
+        saved = state["rank_states"]
+        mine = saved[dist.rank] if dist.rank < len(saved) else None
+        # A rank without saved state keeps its own fresh Gumbel stream rather than rank 0's.
+        extra = extra_states(self.actor, self.critic) if mine is None else mine["module_extra_state"]
+        self._load_weights(state, extra)
+        self.optimizer.load_state_dict(state["optimizer"])
+        if dist.is_main and len(saved) != dist.world_size:
+            print(f"resuming a {len(saved)}-rank checkpoint on {dist.world_size} rank(s): weights, optimiser "
+                  "and normalisers are exact; per-rank random streams and terrain levels are kept for "
+                  f"ranks < {min(len(saved), dist.world_size)} only", flush=True)
+        if mine is not None:
+            self._load_rank_state(mine)
+        self.iteration = int(state["iteration"])
+        self.sync_replicas()
+        self.restart_episodes()
+
+    def _load_weights(self, state: dict, extra: dict | None) -> None:
+        """Actor, critic and normaliser weights of ``state``; ``extra`` (:func:`~.checkpoint.extra_states`)
+        replaces its (rank 0's) Gumbel generator states, so a rank other than 0 keeps its own stream."""
+        sds = {"actor": dict(state["actor"]), "critic": dict(state["critic"])}
+        for key, value in (extra or {}).items():
+            prefix, k = key.split(".", 1)
+            sds[prefix][k] = value
+        self.actor.load_state_dict(sds["actor"])
+        self.critic.load_state_dict(sds["critic"])
+        self.actor_norm.load_state_dict(state["actor_norm"])
+        self.critic_norm.load_state_dict(state["critic_norm"])
+
+    def _load_rank_state(self, mine: dict) -> None:
+        rng = mine["rng"]
+        torch.set_rng_state(rng["torch"])
+        if "torch_cuda" in rng and self.device.type == "cuda":
+            torch.cuda.set_rng_state(rng["torch_cuda"], self.device)
+        self.minibatch_rng.set_state(rng["minibatch"])
+        layers = env_layers(self.env)
+        names = [type(layer).__name__ for layer in layers]
+        if len(mine["env"]) != len(layers):
+            raise ValueError(f"the state holds {len(mine['env'])} env layer(s), this env has {len(layers)} "
+                             f"({', '.join(names)})")
+        for layer, name, sd in zip(layers, names, mine["env"], strict=True):
+            try:
+                layer.load_state_dict(sd)
+            except (RuntimeError, ValueError) as err:
+                raise ValueError(f"the state does not fit this env's {name}: {err}") from None
+
+    # ------------------------------------------------------------------ checkpoint files (.checkpoint)
     @property
     def last_path(self) -> Path:
         return last_checkpoint_path(self.out)
 
     def save(self, snapshot: dict | None = None) -> Path | None:
-        """Write ``snapshot`` (default: the state now, :func:`~.checkpoint.trainer_snapshot`) as
-        ``iter_XXXXXX.pt`` and ``last.pt`` under ``<out>/checkpoints`` and prune the iteration checkpoints
-        ``cfg.keep_last`` / ``cfg.keep_every`` do not keep. Rank 0 writes; the others return None."""
-        snapshot = trainer_snapshot(self) if snapshot is None else snapshot
+        """Write ``snapshot`` (default: :meth:`state_dict` now) as ``iter_XXXXXX.pt`` and ``last.pt`` under
+        ``<out>/checkpoints`` and prune the iteration checkpoints ``cfg.keep_last`` / ``cfg.keep_every`` do
+        not keep. Rank 0 writes; the others return None."""
+        snapshot = self.state_dict() if snapshot is None else snapshot
         if not self.dist.is_main:
             return None
         return write_run_checkpoint(snapshot, self.out, self.cfg.keep_last, self.cfg.keep_every)
 
-    def resume(self, path: str) -> None:
-        """Continue the run saved at ``path`` (:func:`~.checkpoint.resume_trainer`)."""
-        resume_trainer(self, path)
+    def resume(self, path: str | Path) -> None:
+        """Continue the run saved at ``path``: :meth:`load_state_dict` of its checkpoint, mode resume."""
+        self._load_file(path, "resume")
 
-    def init_from(self, path: str) -> None:
-        """Start from another run's policy (:func:`~.checkpoint.init_trainer_from`)."""
-        init_trainer_from(self, path)
+    def init_from(self, path: str | Path) -> None:
+        """Start from another run's policy: :meth:`load_state_dict` of its checkpoint, mode init."""
+        self._load_file(path, "init")
+
+    def _load_file(self, path: str | Path, mode: str) -> None:
+        state = load_checkpoint(path, encoder=self.cfg.encoder)
+        try:
+            self.load_state_dict(state, mode=mode)
+        except ValueError as err:
+            raise ValueError(f"checkpoint {str(path)!r}: {err}") from None
+
+
+def env_layers(env: EnvBase) -> list[nn.Module]:
+    """The env's modules that hold run state, outermost first: the transform of each ``TransformedEnv``
+    layer (torchrl's ``TransformedEnv.state_dict`` is its transform's alone), then the base env."""
+    layers = []
+    while isinstance(env, TransformedEnv):
+        layers.append(env.transform)
+        env = env.base_env
+    return [*layers, env]
+
+
+def _host(tree):
+    """``tree`` (nested dicts / lists / tuples) with every tensor detached and cloned into host memory."""
+    if torch.is_tensor(tree):
+        return tree.detach().cpu().clone()
+    if isinstance(tree, dict):
+        return {k: _host(v) for k, v in tree.items()}
+    if isinstance(tree, list | tuple):
+        return type(tree)(_host(v) for v in tree)
+    return tree
