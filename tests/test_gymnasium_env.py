@@ -231,3 +231,16 @@ def test_vector_works_under_gymnasium_vector_wrappers():
         _, reward, _, truncated, info = venv.step(a)
     assert truncated.all() and info["_episode"].all()
     assert np.array_equal(info["episode"]["l"], np.array([5, 5]))
+
+
+def test_unusable_device_is_refused_in_one_line(monkeypatch):
+    """``device="cuda"`` where torch sees no CUDA device: a ValueError naming the device, not torch's
+    bare AssertionError from inside the env build."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    for make in (lambda **kw: gymnasium.make(ENV_ID, terrain="flat", **kw),
+                 lambda **kw: gymnasium.make_vec(ENV_ID, num_envs=2, terrain="flat", **kw)):
+        with pytest.raises(ValueError, match=r"^device 'cuda': torch sees no CUDA device here; pass "
+                                             r"device='cpu'$"):
+            make(device="cuda")
+        with pytest.raises(ValueError, match="device 'gpu' is not a torch device"):
+            make(device="gpu")

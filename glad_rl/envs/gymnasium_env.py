@@ -273,9 +273,21 @@ def _check_overrides(overrides: dict) -> None:
             raise TypeError(f"unexpected keyword argument {name!r} (not an env config field)")
 
 
+def _check_device(device) -> None:
+    """ValueError, naming ``device``, for a device string torch does not know or a CUDA device torch cannot
+    see (torch would raise a bare AssertionError deep in the env build)."""
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"device {device!r} is not a torch device (cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}: torch sees no CUDA device here; pass device='cpu'")
+
+
 def make_gym_env(backend: str = "cpu", stage: int = 1, terrain=None, device: str = "cpu", seed: int = 0,
                  **config_overrides) -> G1TerrainGymEnv:
     """``gymnasium.make("glad_rl/G1Terrain-v0", ...)``: :func:`make_env` with ``num_envs=1``, wrapped."""
+    _check_device(device)
     _check_overrides(config_overrides)
     return G1TerrainGymEnv(make_env(backend=backend, num_envs=1, stage=stage, terrain=terrain, device=device,
                                     seed=seed, **config_overrides))
@@ -286,6 +298,7 @@ def make_gym_vector_env(num_envs: int = 4, backend: str = "cpu", stage: int = 1,
                         autoreset_mode: AutoresetMode | str = AutoresetMode.SAME_STEP,
                         **config_overrides) -> G1TerrainVectorEnv:
     """``gymnasium.make_vec("glad_rl/G1Terrain-v0", num_envs=N, ...)``: one batched :func:`make_env`."""
+    _check_device(device)
     _check_overrides(config_overrides)
     return G1TerrainVectorEnv(make_env(backend=backend, num_envs=num_envs, stage=stage, terrain=terrain,
                                        device=device, seed=seed, **config_overrides), autoreset_mode)
