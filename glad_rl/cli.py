@@ -10,7 +10,7 @@ import argparse
 import sys
 from typing import NoReturn
 
-__all__ = ["OneLineErrorParser", "fail", "parse_bool", "plural", "quiet_warp"]
+__all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "fail", "parse_bool", "plural", "quiet_warp"]
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
@@ -36,6 +36,19 @@ class OneLineErrorParser(argparse.ArgumentParser):
 
     def error(self, message: str) -> NoReturn:
         fail(self.prog, f"{message} (see --help)")
+
+
+class DefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """``--help`` with ``(default: X)`` after each optional flag that has a default worth saying (not None,
+    not False) and whose help does not already speak of its default; the description keeps its layout."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        says = action.default is not None and action.default is not False  # 0 and 0.0 are worth saying
+        if (action.option_strings and not action.required and says and action.default is not argparse.SUPPRESS
+                and "default" not in text.lower()):
+            text += " (default: %(default)s)"
+        return text
 
 
 def plural(count: int, noun: str) -> str:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from glad_rl.cli import quiet_warp
+from glad_rl.cli import DefaultsHelpFormatter, quiet_warp
 from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
 from glad_rl.eval.courses import EvalConfig, default_time_limit, evaluate
 from glad_rl.eval.eval_policies import load_eval_policies
@@ -29,12 +29,13 @@ from glad_rl.training.checkpoint import load_checkpoint
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", required=True, help="one or more PPO checkpoints (.pt)")
     p.add_argument("--label", nargs="*", default=None, help="table row names, one per checkpoint")
-    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--courses", default=",".join(COURSE_NAMES), help="comma-separated subset of a,b,c,d")
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"),
+                   help="physics: cpu (MuJoCo C on threads) or warp (MuJoCo-Warp)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N")
+    p.add_argument("--courses", default=",".join(COURSE_NAMES), help="comma-separated test courses")
     p.add_argument("--seeds", type=int, default=5, help="number of evaluation seeds (paper: 5)")
     p.add_argument("--seed-base", type=int, default=0, help="first seed; seeds are seed_base .. +seeds-1")
     p.add_argument("--instances", type=int, default=64, help="course instances per seed (paper: 64)")

@@ -24,14 +24,16 @@ DEFAULT_METRICS = ("episode_return", "terrain_level", "env_steps_per_s", "episod
 
 
 def read_scalar(run_dir: Path, name: str) -> tuple[list[int], list[float]]:
-    """(iterations, values) of ``<run_dir>/logs/scalars/<name>.csv``; NaN rows (nothing finished) dropped."""
+    """(iterations, values) of ``<run_dir>/logs/scalars/<name>.csv`` (an ``iteration,value`` header row,
+    then one row per logged iteration; files without the header read too); NaN rows (nothing finished)
+    dropped."""
     path = Path(run_dir) / "logs" / "scalars" / f"{name}.csv"
     if not path.is_file():
         raise FileNotFoundError(f"{str(path)!r} not found: is {str(run_dir)!r} a CSV-logged run directory?")
     by_step: dict[int, float] = {}
     with path.open() as f:
         for row in csv.reader(f):
-            if len(row) == 2:
+            if len(row) == 2 and row[0] != "iteration":  # not the header row
                 by_step[int(float(row[0]))] = float(row[1])
     steps = sorted(s for s, v in by_step.items() if math.isfinite(v))
     return steps, [by_step[s] for s in steps]

@@ -24,12 +24,12 @@ MAX_BYTES = 8 * 2**20  # the repository's limit for a shipped checkpoint
 
 
 def logged_sum(run: Path, name: str) -> float | None:
-    """Sum of the run's logged scalar ``name`` (torchrl CSV logger: ``step,value`` rows), or None."""
+    """Sum of the run's logged scalar ``name`` (``iteration,value`` rows under a header row), or None."""
     path = run / "logs" / "scalars" / f"{name}.csv"
     if not path.is_file():
         return None
     with path.open() as f:
-        return sum(float(row[1]) for row in csv.reader(f) if len(row) == 2)
+        return sum(float(row[1]) for row in csv.reader(f) if len(row) == 2 and row[0] != "iteration")
 
 
 def git_commit() -> str | None:

@@ -147,8 +147,10 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
     recipe = load_script("recipes/ppo_glad.py")
     _, path = trained
     run, other, cwd = path.parent.parent, tmp_path / "other", tmp_path / "cwd"
-    (other / "logs").mkdir(parents=True)
-    (other / "logs" / "episode_return.csv").write_text("1,0.5\n")
+    (other / "checkpoints").mkdir(parents=True)
+    (other / "checkpoints" / "iter_000004.pt").write_bytes(path.read_bytes())
+    loose = tmp_path / "loose.pt"  # a checkpoint outside any run's checkpoints/
+    loose.write_bytes(path.read_bytes())
     cwd.mkdir()
     monkeypatch.chdir(cwd)
     cases = [
@@ -159,10 +161,14 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
         (["--resume", str(path)], "is at iteration 1, so its --iterations 1 leaves nothing to train"),
         (["--resume", str(path), "--iterations", "1"], "so --iterations 1 leaves nothing to train"),
         (["--resume", str(run)], f"is a directory; pass a checkpoint file such as '{path}'"),
-        (["--out", str(run)], f"--out {run} already holds a run ({run / 'checkpoints'}); continue it with "
+        (["--out", str(run)], f"--out {run} already holds a run ({path}); continue it with "
                               f"--resume {path} --iterations N, or pass another --out"),
         (["--resume", str(path), "--iterations", "3", "--out", str(other)],  # another run's directory
-         f"--out {other} already holds a run ({other / 'logs'}); pass another --out"),
+         f"--out {other} already holds a run ({other / 'checkpoints' / 'iter_000004.pt'}); pass another "
+         "--out"),
+        (["--resume", str(loose), "--iterations", "3"],
+         f"--resume {loose} is not inside a run's checkpoints/ folder, so its run directory is unknown; pass "
+         "--out RUN_DIR"),
     ]
     for argv, message in cases:
         with pytest.raises(SystemExit) as exit_info:
@@ -170,9 +176,36 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
         err = capsys.readouterr().err
         assert exit_info.value.code == 2 and message in err and err.count("\n") == 1, (argv, err)
     assert list(cwd.iterdir()) == []
-    # Resuming writes into the run's own directory: allowed.
+    # Resuming writes into the run's own directory, wherever it is started from: allowed.
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "3"]))
+    assert cfg.out == str(run)
     recipe.check_config(cfg)
+    # So is a loose checkpoint with --out, and an --out whose logs have no checkpoint beside them.
+    stale = tmp_path / "stale"
+    (stale / "logs" / "scalars").mkdir(parents=True)
+    for argv in (["--resume", str(loose), "--iterations", "3", "--out", "copy"], ["--out", str(stale)]):
+        recipe.check_config(recipe.config_from_args(recipe.parse_args(argv))[0])
+
+
+def test_resume_from_elsewhere_continues_in_the_checkpoints_run(trained, load_script, tmp_path, monkeypatch,
+                                                              capsys, one_torch_thread):
+    import shutil
+
+    recipe = load_script("recipes/ppo_glad.py")
+    _, path = trained
+    run = tmp_path / "copied_run"
+    shutil.copytree(path.parent.parent, run)
+    cwd = tmp_path / "elsewhere"
+    cwd.mkdir()
+    monkeypatch.chdir(cwd)
+    last = run / "checkpoints" / "last.pt"
+    assert recipe.main(["--resume", str(last), "--iterations", "2", "--no-progress"]) == "done"
+    out = capsys.readouterr().out
+    assert f"resumed {last} at iteration 1; training to iteration 2 into {run}" in out
+    assert list(cwd.iterdir()) == []  # no second runs/... under the current directory
+    assert load_checkpoint(last)["iteration"] == 2 and (run / "checkpoints" / "iter_000002.pt").is_file()
+    rows = (run / "logs" / "scalars" / "kl.csv").read_text().splitlines()
+    assert rows[0] == "iteration,value" and [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
 
 
 # ------------------------------------------------------------------------ version 1 (the old layout)

@@ -138,16 +138,113 @@ def test_recipe_bool_flags_parse(load_script, text, value):
     (["--device", "gpu"], "--device 'gpu' is not a torch device"),
     (["--init-from", "absent.pt"], "--init-from: checkpoint 'absent.pt' does not exist"),
     (["--resume", "absent.pt"], "--resume: checkpoint 'absent.pt' does not exist"),
+    (["--out", ""], "--out must name a run directory, got ''"),
+    (["--distributed"], "--distributed: this process was not started by torchrun (no RANK, WORLD_SIZE"),
+    (["--paper-scale"], "--paper-scale without --backend would run 4096 envs on the cpu backend on cpu; "),
 ])
 def test_recipe_refuses_bad_flags_in_one_line_before_building(load_script, tmp_path, monkeypatch, capsys,
                                                               argv, message):
     monkeypatch.chdir(tmp_path)
+    for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        monkeypatch.delenv(name, raising=False)
     with pytest.raises(SystemExit) as exit_info:
         load_script("recipes/ppo_glad.py").main(argv)
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and message in err, err
     assert err.count("\n") == 1 and "Traceback" not in err and "None" not in err
     assert list(tmp_path.iterdir()) == []  # nothing was built or written
+
+
+def refusal(recipe, argv, capsys) -> str:
+    """The one-line error of ``recipe.main(argv)`` (exit status 2)."""
+    with pytest.raises(SystemExit) as exit_info:
+        recipe.main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_recipe_refuses_an_out_it_cannot_use(load_script, tmp_path, monkeypatch, capsys):
+    recipe = load_script("recipes/ppo_glad.py")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.txt").write_text("a file")
+    assert "--out notes.txt is a file, not a directory" in refusal(recipe, ["--out", "notes.txt"], capsys)
+    assert "--out notes.txt/run: " in refusal(recipe, ["--out", "notes.txt/run"], capsys)
+
+    def read_only(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(recipe.tempfile, "TemporaryDirectory", read_only)  # a read-only directory
+    err = refusal(recipe, ["--out", "runs/x"], capsys)
+    assert f"--out runs/x: cannot write into {tmp_path} (Permission denied)" in err
+    monkeypatch.undo()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setitem(sys.modules, "tensorboard", None)  # not installed
+    err = refusal(recipe, ["--logger", "tensorboard"], capsys)
+    assert "--logger tensorboard: the tensorboard package is not installed; pip install tensorboard" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_recipe_refuses_more_envs_than_memory_holds_and_says_what_fits(load_script, tmp_path, monkeypatch,
+                                                                      capsys):
+    recipe = load_script("recipes/ppo_glad.py")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(recipe, "available_memory_bytes", lambda: 24 * 2**30)
+    err = refusal(recipe, ["--num-envs", "100000"], capsys)
+    assert "--num-envs 100000 needs about " in err and "but 24.0 GiB is available here; about " in err
+    fits = int(err.split("about ")[-1].split(" envs fit")[0])
+    cfg = recipe.small_demo_config(num_envs=fits)
+    recipe.check_memory(cfg, 24 * 2**30)  # what it says fits, fits
+    cfg.num_envs = fits + 1
+    with pytest.raises(ValueError, match=f"--num-envs {fits + 1} needs"):
+        recipe.check_memory(cfg, 24 * 2**30)
+    cfg.num_envs = 10**6
+    recipe.check_memory(cfg, None)  # memory unknown: not checked
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_progress_shows_no_nan_before_an_episode_finished():
+    from glad_rl.training.trainer import progress_fields
+
+    metrics = {"episode_return": float("nan"), "episode_length": float("nan"), "terrain_level": 0.0,
+               "env_steps_per_s": 1234.4, "kl": 0.01}
+    short = progress_fields(metrics, short=True)
+    assert short == {"ret": "n/a", "lvl": "0.00", "sps": "1234", "kl": "0.0100"}
+    assert progress_fields({**metrics, "episode_return": 1.5})["return"] == "1.500"
+    assert progress_fields(metrics)["ep_len"] == "n/a"
+
+
+def test_help_and_readme_agree_on_resume_flags_and_compile_math(load_script):
+    recipe = load_script("recipes/ppo_glad.py")
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert f"only {', '.join(recipe.RESUME_FLAGS)} may change" in readme
+    assert recipe.RESUME_FLAGS == ("--iterations", "--out", "--checkpoint-every", "--keep-last",
+                                   "--keep-every", "--logger", "--compile-math")
+    parser_help = _help_text(recipe)
+    assert f"only {', '.join(recipe.RESUME_FLAGS)} may change" in parser_help
+    compile_math = parser_help.split("--compile-math torch.compile")[1].split("--no-progress")[0]
+    assert "docs/BENCHMARKS.md" in compile_math and not any(c.isdigit() for c in compile_math), compile_math
+    assert "38 s of compile" in readme
+
+
+def _help_text(recipe) -> str:
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf), pytest.raises(SystemExit):
+        recipe.parse_args(["--help"])
+    return " ".join(buf.getvalue().split())
+
+
+def test_eval_glad_help_shows_defaults(load_script):
+    text = _help_text(load_script("recipes/eval_glad.py"))
+    for flag, default in (("--backend", "cpu"), ("--device", "cpu"), ("--seeds", "5"),
+                          ("--seed-base", "0"), ("--instances", "64"), ("--robots", "512"),
+                          ("--holes", "0.0"), ("--env-stage", "2")):
+        after = text.split(f" {flag} ", 1)[1]
+        assert f"(default: {default})" in after.split(" --")[0], (flag, after[:200])
+    assert "(default: None)" not in text and "(default: False)" not in text
 
 
 def test_recipe_help_is_fast_and_shows_every_default(load_script):
@@ -178,11 +275,12 @@ def test_counts_read_right():
         "1 iteration", "0 envs", "5 iterations")
 
 
-def test_demo_time_is_stated_once_the_same_way(load_script):
+def test_timings_are_in_the_docs_not_in_the_help(load_script):
+    """The README (a doc) says how long the demo takes; the recipe's --help description says what it does."""
     doc = " ".join(load_script("recipes/ppo_glad.py").__doc__.split())
     readme = " ".join((ROOT / "README.md").read_text().split())
-    sentence = "It takes about 10 s on 2 idle cores and over a minute when other jobs keep them busy"
-    assert sentence in doc and sentence in readme
+    assert "It takes about 10 s on 2 idle cores and over a minute when other jobs keep them busy" in readme
+    assert " s on " not in doc and "minute" not in doc and "H200" not in doc and "H100" not in doc
 
 
 def test_plot_training_overlays_runs(tmp_path, load_script):
@@ -192,7 +290,9 @@ def test_plot_training_overlays_runs(tmp_path, load_script):
         scalars.mkdir(parents=True)
         for name in plot.DEFAULT_METRICS:
             # iteration 2 logged twice (a resume): the last value wins; NaN rows are skipped
-            (scalars / f"{name}.csv").write_text(f"1,{offset}\n2,nan\n2,{offset + 1}\n3,{offset + 2}\n")
+            header = "iteration,value\n" if run == "glad" else ""  # files written before the header row too
+            rows = f"1,{offset}\n2,nan\n2,{offset + 1}\n3,{offset + 2}\n"
+            (scalars / f"{name}.csv").write_text(header + rows)
     steps, values = plot.read_scalar(tmp_path / "glad", "episode_return")
     assert steps == [1, 2, 3] and values == [0.0, 1.0, 2.0]
     out = plot.main([str(tmp_path / "glad"), str(tmp_path / "ame"), "--out", str(tmp_path / "c.png")])
@@ -208,7 +308,14 @@ def test_loggers_write_where_documented(tmp_path):
 
     csv_logger = make_logger(TrainConfig(out=str(tmp_path / "a"), logger="csv"))
     assert isinstance(csv_logger, CSVLogger)
+    assert not (tmp_path / "a").exists()  # no folder before there is something to write into it
     csv_logger.log_scalar("episode_return", 1.5, step=3)
-    assert (tmp_path / "a" / "logs" / "scalars" / "episode_return.csv").read_text() == "3,1.5\n"
+    csv_logger.log_scalar("episode_return", 2.5, step=4)
+    path = tmp_path / "a" / "logs" / "scalars" / "episode_return.csv"
+    assert path.read_text() == "iteration,value\n3,1.5\n4,2.5\n"
+    assert sorted(p.name for p in (tmp_path / "a" / "logs").iterdir()) == ["scalars"]  # no empty videos/
+    again = make_logger(TrainConfig(out=str(tmp_path / "a"), logger="csv"))  # a resumed run appends
+    again.log_scalar("episode_return", 3.5, step=5)
+    assert path.read_text() == "iteration,value\n3,1.5\n4,2.5\n5,3.5\n"
     tb_logger = make_logger(TrainConfig(out=str(tmp_path / "b"), logger="tensorboard"))
     assert isinstance(tb_logger, TensorboardLogger)

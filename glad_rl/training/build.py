@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import os
+from collections import defaultdict
 from pathlib import Path
 
 import torch
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl.record.loggers import CSVLogger, Logger, TensorboardLogger
+from torchrl.record.loggers.csv import CSVExperiment
 
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
 from glad_rl.training.config import LOGGER_NAMES, TrainConfig
@@ -18,10 +21,45 @@ NORM_KEYS = {"actor": ("proprio", "proprio_normalized", PROPRIO_DIM),
              "critic": ("critic_proprio", "critic_proprio_normalized", CRITIC_PROPRIO_DIM)}
 
 
+#: The first row of every scalar CSV file.
+CSV_HEADER = "iteration,value"
+
+
+class _RunCSVExperiment(CSVExperiment):
+    """torchrl's CSV experiment, except that it makes a folder only when it writes a file into it (torchrl's
+    makes ``scalars/``, ``videos/`` and ``texts/`` up front, and training logs no videos), and that a new
+    scalar file starts with the header row :data:`CSV_HEADER`."""
+
+    def __init__(self, log_dir: str, *, video_format="pt", video_fps: int = 30):
+        # torchrl's __init__ less its os.makedirs calls (its add_* methods make their own folders).
+        self.scalars, self.videos_counter, self.text_counter = defaultdict(list), defaultdict(int), \
+            defaultdict(int)
+        self.log_dir, self.video_format, self.video_fps = log_dir, video_format, video_fps
+        self.files = {}
+
+    def add_scalar(self, name: str, value: float, global_step: int | None = None):
+        path = Path(self.log_dir) / "scalars" / f"{name}.csv"
+        if str(path) not in self.files and not (path.is_file() and path.stat().st_size > 0):
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with path.open("a") as f:
+                f.write(CSV_HEADER + "\n")
+        super().add_scalar(name, value, global_step)
+
+
+class RunCSVLogger(CSVLogger):
+    """torchrl's CSVLogger writing ``<log_dir>/<exp_name>/scalars/<name>.csv`` with a header row, and no
+    folder before its first file (see :class:`_RunCSVExperiment`)."""
+
+    def _create_experiment(self) -> CSVExperiment:
+        return _RunCSVExperiment(os.path.join(self.log_dir, self.exp_name), video_format=self.video_format,
+                                 video_fps=self.video_fps)
+
+
 def make_logger(cfg: TrainConfig) -> Logger:
-    """torchrl CSVLogger (``<out>/logs/scalars/<name>.csv``) or TensorboardLogger (``<out>/tb``)."""
+    """:class:`RunCSVLogger` (``<out>/logs/scalars/<name>.csv``, rows ``iteration,value`` under a header) or
+    torchrl's TensorboardLogger (``<out>/tb``)."""
     if cfg.logger == "csv":
-        return CSVLogger(exp_name="logs", log_dir=str(Path(cfg.out)))
+        return RunCSVLogger(exp_name="logs", log_dir=str(Path(cfg.out)))
     if cfg.logger == "tensorboard":
         return TensorboardLogger(exp_name="tb", log_dir=str(Path(cfg.out)))
     raise ValueError(f"unknown logger {cfg.logger!r}; choose one of {LOGGER_NAMES}")

@@ -109,11 +109,12 @@ def prune_checkpoints(directory: str | os.PathLike, newest: int, keep_last: int,
 
 
 def write_run_checkpoint(snapshot: dict, out: str | os.PathLike, keep_last: int, keep_every: int) -> Path:
-    """Write ``snapshot`` (a trainer's ``state_dict()``) as ``iter_XXXXXX.pt`` and ``last.pt`` under
-    ``<out>/checkpoints``, then drop what :func:`prune_checkpoints` does not keep; returns the first."""
+    """Write ``snapshot`` (a trainer's ``state_dict()``) as ``last.pt`` and ``iter_XXXXXX.pt`` under
+    ``<out>/checkpoints``, then drop what :func:`prune_checkpoints` does not keep; returns the second.
+    ``last.pt`` goes first, so a write cut short between the two leaves it the newest checkpoint."""
     directory = checkpoint_dir(out)
-    path = save_checkpoint(snapshot, directory / iteration_checkpoint_name(snapshot["iteration"]))
     save_checkpoint(snapshot, last_checkpoint_path(out))
+    path = save_checkpoint(snapshot, directory / iteration_checkpoint_name(snapshot["iteration"]))
     prune_checkpoints(directory, snapshot["iteration"], keep_last, keep_every)
     return path
 

@@ -111,9 +111,8 @@ class TrainConfig:
     keep_every: int = 1000
     # Restart every episode after each checkpoint, so --resume continues bit-exactly (the env's physics
     # state is not in the checkpoint). Off by default: the restarts cap episodes at checkpoint_every x
-    # steps_per_env steps and reset all robots at once (seen as a saw-tooth in episode length on the H100
-    # run with checkpoint_every=25); without them a resumed run is exact except that its episodes start
-    # fresh.
+    # steps_per_env steps and reset all robots at once, which shows in the logged episode lengths; without
+    # them a resumed run is exact except that its episodes start fresh.
     exact_resume: bool = False
     logger: str = "csv"
     init_from: str | None = None
@@ -132,6 +131,8 @@ class TrainConfig:
                             ("stage", (1, 2)), ("terrain", (None, "flat", *COURSE_NAMES))):
             if getattr(self, name) not in valid:
                 raise bad(f"{{{name}}} must be one of {valid}, got {_text(getattr(self, name))}", name)
+        if not isinstance(self.out, str) or not self.out.strip():
+            raise bad(f"{{out}} must name a run directory, got {_text(self.out)}", "out")
         for name in ("num_envs", "iterations", "checkpoint_every", "keep_last"):
             if getattr(self, name) < 1:
                 raise bad(f"{{{name}}} must be >= 1, got {_text(getattr(self, name))}", name)
@@ -161,7 +162,7 @@ _PPO_FIELDS = {f.name for f in dataclasses.fields(PPOConfig)}
 
 
 def small_demo_config(**overrides) -> TrainConfig:
-    """The no-flag default: a few envs and iterations on flat ground, minutes on a 2-core CPU."""
+    """The no-flag default: a few envs and iterations on flat ground, small enough for a laptop's CPU."""
     cfg = TrainConfig(num_envs=4, iterations=5, terrain="flat", out="runs/demo", checkpoint_every=5,
                       ppo=PPOConfig(steps_per_env=24, minibatches=2))
     for k, v in overrides.items():

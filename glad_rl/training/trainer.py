@@ -263,14 +263,11 @@ class PPOTrainer:
                 metrics = self.train_iteration()
                 self._log(metrics)
                 bar.update(1)
-                bar.set_postfix(ret=f"{metrics['episode_return']:.2f}", lvl=f"{metrics['terrain_level']:.2f}",
-                                sps=f"{metrics['env_steps_per_s']:.0f}", kl=f"{metrics['kl']:.4f}")
+                bar.set_postfix(progress_fields(metrics, short=True))
                 if not progress and main and (self.iteration % 10 == 0 or self.iteration == total):
                     # Without the bar (logs, batch jobs) a line every 10 iterations shows progress.
-                    print(f"iter {self.iteration}/{total}  return {metrics['episode_return']:.3f}  "
-                          f"ep_len {metrics['episode_length']:.1f}  "
-                          f"level {metrics['terrain_level']:.2f}  steps/s {metrics['env_steps_per_s']:.0f}  "
-                          f"kl {metrics['kl']:.4f}", flush=True)
+                    fields = "  ".join(f"{k} {v}" for k, v in progress_fields(metrics).items())
+                    print(f"iter {self.iteration}/{total}  {fields}", flush=True)
                 if on_iteration is not None:
                     on_iteration(self.iteration, metrics)
                 saved = self.iteration % self.cfg.checkpoint_every == 0 or self.iteration == total
@@ -302,7 +299,8 @@ class PPOTrainer:
             return "interrupted"
         except NonFiniteError as err:
             bar.close()
-            self._say(f"\nstopped: {err}; last good checkpoint: {self.last_path}")
+            kept = f"last good checkpoint: {self.last_path}" if self.last_path.is_file() else "nothing saved"
+            self._say(f"\nstopped: {err}; {kept}")
             if self.logger is not None:
                 self.logger.log_scalar("nan_stop", 1.0, step=self.iteration)
             return "nan"
@@ -457,6 +455,20 @@ class PPOTrainer:
             self.load_state_dict(state, mode=mode)
         except ValueError as err:
             raise ValueError(f"checkpoint {str(path)!r}: {err}") from None
+
+
+def progress_fields(metrics: dict[str, float], short: bool = False) -> dict[str, str]:
+    """The metrics a progress line shows, formatted (``short``: the progress bar's names). The episode
+    return and length read ``n/a`` until an episode has finished (they are NaN in the metrics then)."""
+    def num(name: str, digits: int) -> str:
+        value = metrics[name]
+        return f"{value:.{digits}f}" if math.isfinite(value) else "n/a"
+
+    if short:
+        return {"ret": num("episode_return", 2), "lvl": num("terrain_level", 2),
+                "sps": num("env_steps_per_s", 0), "kl": num("kl", 4)}
+    return {"return": num("episode_return", 3), "ep_len": num("episode_length", 1),
+            "level": num("terrain_level", 2), "steps/s": num("env_steps_per_s", 0), "kl": num("kl", 4)}
 
 
 def env_layers(env: EnvBase) -> list[nn.Module]:
