@@ -59,6 +59,7 @@ if __name__ == "__main__":
 
 try:
     import argparse
+    import contextlib
     import dataclasses
     import os
     import shutil
@@ -409,6 +410,8 @@ def _discard_empty_run(out: Path, created: list[Path]) -> None:
         return
     for sub in ("logs", "tb"):
         shutil.rmtree(out / sub, ignore_errors=True)
+    with contextlib.suppress(OSError):  # a checkpoints/ whose first write was cut short; kept if not empty
+        (out / "checkpoints").rmdir()
     for p in created:
         try:
             p.rmdir()

@@ -274,8 +274,8 @@ def test_two_ranks_train_to_identical_parameters(two_rank_runs):
     s0, s1 = ckpt["rank_states"]
     assert not torch.equal(env_state(s0)["generator"], env_state(s1)["generator"])
     assert not torch.equal(s0["rng"]["minibatch"], s1["rng"]["minibatch"])
-    # only rank 0 logs: one line per iteration, not one per rank
-    assert len((tmp / "a" / "logs" / "scalars" / "reward_per_step.csv").read_text().splitlines()) == 2
+    # only rank 0 logs: the header row and one line per iteration, not one per rank
+    assert len((tmp / "a" / "logs" / "scalars" / "reward_per_step.csv").read_text().splitlines()) == 3
 
 
 @pytest.mark.slow

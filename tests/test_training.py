@@ -52,8 +52,9 @@ def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsy
     for name in ("episode_return", "reward_per_step", "terrain_level", "kl", "lr", "loss_critic",
                  "env_steps_per_s", "iteration_time_s", "fall_rate", "episode_length"):
         lines = (run / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
-        assert len(lines) == small_demo_config().iterations, name
+        assert lines[0] == "iteration,value" and len(lines) == 1 + small_demo_config().iterations, name
     assert list((run / "logs" / "scalars" / "reward_terms").glob("*.csv"))
+    assert not (run / "logs" / "videos").exists()
     # The same command again would mix a second run into runs/demo: refused in one line, nothing touched.
     before = {p: p.stat().st_mtime_ns for p in run.rglob("*")}
     with pytest.raises(SystemExit) as exit_info:
@@ -188,7 +189,7 @@ def test_ctrl_c_during_a_checkpoint_write_saves_that_iteration(tmp_path, monkeyp
 
 @pytest.mark.slow
 def test_ctrl_c_before_the_first_iteration_writes_nothing(tmp_path, monkeypatch, capsys):
-    trainer = build_trainer(tiny_cfg(tmp_path))
+    trainer = build_trainer(tiny_cfg(tmp_path / "run"))
 
     def interrupted_rollout():
         raise KeyboardInterrupt
@@ -196,7 +197,73 @@ def test_ctrl_c_before_the_first_iteration_writes_nothing(tmp_path, monkeypatch,
     monkeypatch.setattr(trainer.collector, "rollout", interrupted_rollout)
     assert trainer.train(progress=False) == "interrupted"
     assert "nothing saved" in capsys.readouterr().out
-    assert not (tmp_path / "checkpoints").exists()
+    assert list(tmp_path.iterdir()) == []  # not even the run directory or an empty logs/
+
+
+TINY_FLAGS = ["--num-envs", "2", "--steps-per-env", "2", "--no-progress"]
+
+
+def test_recipe_ctrl_c_during_the_env_build_is_one_line_and_leaves_nothing(tmp_path, monkeypatch, capsys,
+                                                                          load_script):
+    import glad_rl.training.build as build
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    recipe = load_script("recipes/ppo_glad.py")
+    monkeypatch.setattr(build, "make_training_env", interrupted)
+    assert recipe.main([*TINY_FLAGS, "--out", str(tmp_path / "runs" / "x")]) == "interrupted"
+    assert recipe._exit_status("interrupted") == 130
+    captured = capsys.readouterr()
+    assert captured.err == "ppo_glad.py: interrupted before training started: nothing saved\n"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_recipe_second_ctrl_c_while_saving_is_one_line_and_leaves_no_partial_file(tmp_path, monkeypatch,
+                                                                                capsys, load_script):
+    import glad_rl.training.checkpoint as checkpoint
+
+    def interrupted_save(obj, f):  # every write: the periodic one, then the one the interrupt asks for
+        Path(f).write_bytes(b"half")
+        raise KeyboardInterrupt
+
+    recipe = load_script("recipes/ppo_glad.py")
+    monkeypatch.setattr(checkpoint.torch, "save", interrupted_save)
+    out = tmp_path / "run"
+    assert recipe.main([*TINY_FLAGS, "--iterations", "1", "--out", str(out)]) == "interrupted"
+    err = capsys.readouterr().err
+    assert err == "ppo_glad.py: interrupted again while writing the checkpoint: nothing saved\n"
+    assert list(tmp_path.iterdir()) == []  # no .tmp, and no logs of a run that kept nothing
+
+
+def test_recipe_that_fails_before_its_first_checkpoint_leaves_nothing_behind(tmp_path, monkeypatch, capsys,
+                                                                            load_script):
+    from glad_rl.training.trainer import PPOTrainer
+
+    recipe = load_script("recipes/ppo_glad.py")
+    real_log = PPOTrainer._log
+
+    def log_then_run_out_of_memory(self, metrics):
+        real_log(self, metrics)
+        if self.iteration == 2:
+            raise MemoryError("simulated")
+
+    monkeypatch.setattr(PPOTrainer, "_log", log_then_run_out_of_memory)
+    out = tmp_path / "runs" / "x"
+    argv = [*TINY_FLAGS, "--iterations", "3", "--checkpoint-every", "10", "--out", str(out)]
+    with pytest.raises(MemoryError):
+        recipe.main(argv)
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.undo()
+    # A run killed outright (SIGKILL) leaves its logs: the next run in that --out removes them and starts.
+    (out / "logs" / "scalars").mkdir(parents=True)
+    (out / "logs" / "scalars" / "kl.csv").write_text("iteration,value\n1,0.5\n2,0.5\n")
+    assert recipe.main([*TINY_FLAGS, "--iterations", "1", "--out", str(out)]) == "done"
+    said = capsys.readouterr().out
+    assert "holds no checkpoint: removing the logs an earlier run left there (logs/)" in said
+    rows = (out / "logs" / "scalars" / "kl.csv").read_text().splitlines()
+    assert rows[0] == "iteration,value" and [r.split(",")[0] for r in rows[1:]] == ["1"]  # the new run's
+    assert load_checkpoint(out / "checkpoints" / "last.pt")["iteration"] == 1
 
 
 @pytest.mark.slow
@@ -261,6 +328,39 @@ def test_sigterm_stops_the_recipe_and_keeps_a_checkpoint(tmp_path):
             break
     proc.send_signal(signal.SIGTERM)
     out = proc.communicate(timeout=120)[0]
-    assert proc.returncode == 1, out  # the recipe exits 0 only for a finished run
+    assert proc.returncode == 128 + signal.SIGTERM, out  # the recipe exits 0 only for a finished run
     assert out.count("interrupted") == 1 and "interrupted: saved the state after iteration" in out
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] >= 9
+
+
+@pytest.mark.slow
+def test_sigint_stops_the_recipe_even_when_inherited_as_ignored(tmp_path):
+    """A background job of a shell script inherits SIGINT as ignored (so Python installs no Ctrl-C
+    handler); recipes/train_on_device.sh stops runs with ``timeout -s INT``: the run still stops, saves."""
+    cmd = [sys.executable, str(RECIPE), "--iterations", "1000", *TINY_FLAGS, "--out", str(tmp_path)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    for line in proc.stdout:
+        if line.startswith("iter 10/"):
+            break
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 130, out
+    assert out.count("interrupted") == 1 and "Traceback" not in out
+    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] >= 9
+
+
+def test_ctrl_c_while_the_recipe_imports_is_one_line(tmp_path):
+    """Ctrl-C lands while the recipe's modules import: one line, exit status 130, nothing written."""
+    code = ("import runpy, sys\n"
+            "class Interrupt:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'glad_rl.modules':\n"
+            "            raise KeyboardInterrupt\n"
+            "sys.meta_path.insert(0, Interrupt())\n"
+            f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
+            f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr == "ppo_glad.py: interrupted while starting: nothing saved\n" and proc.stdout == ""
+    assert list(tmp_path.iterdir()) == []
