@@ -132,7 +132,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = OneLineErrorParser(prog=PROG, description=__doc__, argument_default=None,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--paper-scale", action="store_true",
-                   help="start from the paper's settings, not the demo's (the --paper-scale values below)")
+                   help="start from the paper's settings, not the demo's (the --paper-scale values below); "
+                        "needs an explicit --backend")
     p.add_argument("--encoder", choices=ENCODER_NAMES, help=f"terrain encoder {_defaults('encoder')}")
     p.add_argument("--backend", choices=BACKEND_NAMES,
                    help=f"physics: cpu (MuJoCo C on threads) or warp (MuJoCo-Warp) {_defaults('backend')}")
