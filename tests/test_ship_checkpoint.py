@@ -49,3 +49,37 @@ def test_a_non_checkpoint_is_refused(tmp_path, load_script, capsys):
     recipe = load_script("recipes/ship_checkpoint.py")
     assert recipe.main(["--checkpoint", str(bad), "--name", "x", "--out", str(tmp_path)]) == 2
     assert "not a glad_rl checkpoint" in capsys.readouterr().err
+
+
+def _piece(tmp_path, run_dir, ckpt, name):
+    """A device call's return: last.pt and logs.tgz (as recipes/train_on_device.sh writes them)."""
+    import shutil
+    import tarfile
+
+    piece = tmp_path / name
+    piece.mkdir()
+    shutil.copyfile(ckpt, piece / "last.pt")
+    with tarfile.open(piece / "logs.tgz", "w:gz") as tar:
+        tar.add(run_dir / "logs", arcname="logs")
+    return piece
+
+
+def test_chain_pieces_extend_the_provenance_and_the_curves(run, tmp_path, load_script):
+    out, ckpt = run
+    recipe = load_script("recipes/chain_piece.py")
+    wip, plot = tmp_path / "wip", tmp_path / "chain.png"
+    args = ["--name", "tiny", "--card", "cpu", "--wip", str(wip), "--plot", str(plot)]
+    piece = _piece(tmp_path, out, ckpt, "p1")
+    assert recipe.main([*args, "--piece", str(piece), "--command", "first"]) == 0
+    meta = json.loads((wip / "tiny.json").read_text())
+    pieces = [(p["iteration_from"], p["iteration_to"], p["command"]) for p in meta["pieces"]]
+    assert pieces == [(0, 2, "first")]
+    assert meta["env_steps"] == 2 * 2 * 4 and meta["pieces"][0]["wall_time_s"] > 0
+    assert set(meta["pieces"][0]["last"]) == {"lin_vel_error", "episode_length", "fall_rate"}
+    assert load_checkpoint(wip / "tiny.pt")["optimizer"]["state"]  # resumable: Adam's moments kept
+    rows = (wip / "tiny_curves.csv").read_text().splitlines()
+    assert rows[0].startswith("iteration,lin_vel_error") and [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+    assert plot.is_file()
+    # The same checkpoint again is no progress: refused, the chain unchanged.
+    assert recipe.main([*args, "--piece", str(piece), "--command", "again"]) == 2
+    assert len(json.loads((wip / "tiny.json").read_text())["pieces"]) == 1
