@@ -22,12 +22,10 @@ import sys
 import tempfile
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "recipes"))
+from plot_training import plot_panels  # noqa: E402
+
 CURVES = ("episode_length", "fall_rate", "lin_vel_error", "reward_per_step")
 
 
@@ -45,6 +43,12 @@ def read_scalars(run: Path) -> dict[str, dict[int, float]]:
                     continue
         out[str(path.relative_to(base).with_suffix(""))] = values
     return out
+
+
+def finite_series(values: dict[int, float]) -> tuple[list[int], list[float]]:
+    """(iterations, values) in order, NaN rows (no episode finished) dropped."""
+    steps = [s for s in sorted(values) if math.isfinite(values[s])]
+    return steps, [values[s] for s in steps]
 
 
 def tail_mean(values: dict[int, float], last: int) -> float:
@@ -100,18 +104,9 @@ def main(argv: list[str] | None = None) -> int:
                                    check=False)
     (args.out / "ab.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
                                                    "last_means": results}, indent=2))
-    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.2 * len(CURVES), 3.2))
-    for ax, key in zip(axes, CURVES, strict=True):
-        for name, c in curves.items():
-            pts = sorted((s, v) for s, v in c.get(key, {}).items() if math.isfinite(v))
-            if pts:
-                ax.plot(*zip(*pts, strict=True), lw=1, ls="-" if name.startswith("new") else "--", label=name)
-        ax.set_title(key.replace("_", " "))
-        ax.set_xlabel("PPO iteration")
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(args.out / "ab.png", dpi=110)
+    series = {name: {k: finite_series(v) for k, v in c.items()} for name, c in curves.items()}
+    styles = {name: "-" if name.startswith("new") else "--" for name in series}
+    plot_panels(series, CURVES, args.out / "ab.png", styles=styles)
     keys = sorted({k for r in results.values() for k in r if k in CURVES or k.startswith("reward_terms")})
     print(f"| scalar (mean of the last {args.last} iterations) | " + " | ".join(results) + " |")
     print("|---|" + "---:|" * len(results))

@@ -86,28 +86,16 @@ def last_finite(rows: list[dict[str, float]], name: str) -> float | None:
 
 
 def plot_curves(rows: list[dict[str, float]], out: Path, title: str) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    """The chain's curves (tracking error, episode length, fall rate, terrain level, learning rate,
+    iteration time) against the iteration, one panel each."""
+    from plot_training import plot_panels
 
     panels = ("lin_vel_error", "episode_length", "fall_rate", "terrain_level", "lr", "iteration_time_s")
-    fig, axes = plt.subplots(1, len(panels), figsize=(3.3 * len(panels), 3.0))
-    for ax, name in zip(axes, panels, strict=True):
-        pts = [(r["iteration"], r[name]) for r in rows if name in r and math.isfinite(r[name])]
-        if pts:
-            ax.plot(*zip(*pts, strict=True), lw=1)
-        ax.set_title(name.replace("_", " "))
-        ax.set_xlabel("PPO iteration")
-        ax.grid(alpha=0.3)
-        if name == "lr":
-            ax.set_yscale("log")
-    fig.suptitle(title)
-    fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    series = {}
+    for name in panels:
+        pts = [(int(r["iteration"]), r[name]) for r in rows if name in r and math.isfinite(r[name])]
+        series[name] = ([i for i, _ in pts], [v for _, v in pts])
+    return plot_panels({"chain": series}, panels, out, title=title, log_y=("lr",))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -39,23 +39,36 @@ def read_scalar(run_dir: Path, name: str) -> tuple[list[int], list[float]]:
     return steps, [by_step[s] for s in steps]
 
 
-def plot_runs(run_dirs: list[Path], out: Path, metrics=DEFAULT_METRICS) -> Path:
-    if not run_dirs:
-        raise ValueError("give at least one run directory")
+def plot_panels(curves: dict[str, dict[str, tuple[list[int], list[float]]]], metrics, out: Path,
+                title: str | None = None, log_y=(), styles: dict[str, str] | None = None) -> Path:
+    """One panel per metric against the PPO iteration, one line per label: ``curves[label][metric]`` =
+    (iterations, values); metrics in ``log_y`` on a log axis; ``styles`` label -> line style."""
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
     for ax, name in zip(axes[0], metrics, strict=True):
-        for run in run_dirs:
-            steps, values = read_scalar(run, name)
-            ax.plot(steps, values, label=Path(run).name)
+        for label, series in curves.items():
+            if name in series:
+                ax.plot(*series[name], label=label, lw=1, ls=(styles or {}).get(label, "-"))
         ax.set_xlabel("PPO iteration")
         ax.set_title(name.replace("_", " "))
         ax.grid(alpha=0.3)
-    axes[0][0].legend()
+        if name in log_y:
+            ax.set_yscale("log")
+    if len(curves) > 1:
+        axes[0][0].legend()
+    if title:
+        fig.suptitle(title)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def plot_runs(run_dirs: list[Path], out: Path, metrics=DEFAULT_METRICS) -> Path:
+    if not run_dirs:
+        raise ValueError("give at least one run directory")
+    curves = {Path(run).name: {name: read_scalar(run, name) for name in metrics} for run in run_dirs}
+    return plot_panels(curves, metrics, out)
 
 
 def main(argv: list[str] | None = None) -> Path:
