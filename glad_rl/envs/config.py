@@ -35,7 +35,7 @@ class SimConfig:
 
     ``timestep`` is Menagerie's G1 value; ``iterations``/``ls_iterations`` are raised from Menagerie's
     5/8 (MJX-tuned, flat ground), which hit their cap on rough terrain, to 10/20. mjlab and unitree_rl_gym
-    run 0.005 s x 4 (same 50 Hz): 20 % fewer substeps; MuJoCo then softens the feet's 8 ms contact time
+    run 0.005 s x 4 (same 50 Hz): fewer substeps, but MuJoCo then softens the feet's 8 ms contact time
     constant to 2 x timestep = 10 ms (docs/BENCHMARKS.md, "Physics cost of the training scene").
 
     ``terrain_colliders``: the ``glad_rl.envs.robots.g1.COLLIDER_GROUPS`` that collide with the terrain

@@ -86,9 +86,8 @@ class G1LocomotionEnv(EnvBase):
 
         self.map = ElevationMap(cfg.map, scene.sampler, dev)
         if cfg.compile_math:
-            # Each *_math method becomes one fused graph. The graph's own kernel takes ~20 us at 16 envs;
-            # the rest of a call is per-input bookkeeping, of which the input size/stride asserts (~0.5 us
-            # per input, ~40 inputs) are dropped: shapes are fixed.
+            # Each *_math method becomes one fused graph; its input size/stride asserts are dropped, since
+            # the shapes are fixed (docs/BENCHMARKS.md has what a call costs).
             options = {"size_asserts": False}
             self._step_math = torch.compile(self._step_math, dynamic=False, options=options)
             self._reset_math = torch.compile(self._reset_math, dynamic=False, options=options)
@@ -266,12 +265,11 @@ class G1LocomotionEnv(EnvBase):
         """torchrl's ``step_and_maybe_reset`` (step, ``step_mdp``, reset of the done envs), fused and free of
         host syncs on the GPU.
 
-        torchrl's generic version reads several done flags back to the host every step (``any_done``, the
-        reset checks), which at 4096 GPU envs drained the launch queue ~10 times a step (a profile:
-        ``cudaStreamSynchronize`` 234 of 334 ms; docs/BENCHMARKS.md). Here the done envs are reset with a
-        masked, branch-free reset that runs every step on a GPU (the physics' reset ``forward`` runs anyway
-        when any of thousands of envs is done); on a CPU, where a host read is free, only when an env is
-        done, which makes it equal to torchrl's version bit for bit (tested). Diverged worlds are done, so
+        torchrl's generic version reads done flags back to the host every step (``any_done``, the reset
+        checks), each a host sync on a GPU (docs/BENCHMARKS.md has the profile). Here the done envs are reset
+        with a masked, branch-free reset that runs every step on a GPU (the physics' reset ``forward`` runs
+        anyway when any of thousands of envs is done); on a CPU, where a host read is free, only when an env
+        is done, which makes it equal to torchrl's version bit for bit (tested). Diverged worlds are done, so
         the reset also respawns them. The whole call runs on one CPU thread
         (:func:`~glad_rl.envs.threads.single_threaded_torch`).
         """
@@ -348,7 +346,7 @@ class G1LocomotionEnv(EnvBase):
 
             b = self.backend
             draws = self._draws(push=True)
-            diverged = getattr(b, "diverged", None)  # protocol addition; older backends lack it
+            diverged = getattr(b, "diverged", None)  # optional in the PhysicsBackend protocol
             out = self._step_math(b.qpos, b.qvel, b.sensordata, diverged, action, target, draws)
             # Diverged worlds restart now, so the batch never steps NaN; they are done, so torchrl's reset
             # follows. A host sync on GPU, but only once the step's math has been launched.
@@ -437,7 +435,7 @@ class G1LocomotionEnv(EnvBase):
 
         ``TensorDict._new_unsafe`` skips the per-leaf validation of ``TensorDict(...)`` (the leaves are
         built here with the batch shape and device of the specs), as torchrl's own ``GymLikeEnv`` does for
-        its step outputs: the checks cost ~0.1 ms per call at 16 envs (``benchmarks/env_cpu.py``). The
+        its step outputs (the checks' cost is in docs/BENCHMARKS.md). The
         device matters: without it torchrl's step re-casts every leaf when it nests this tensordict under
         its own ``"next"``.
         """
