@@ -1,15 +1,15 @@
 """On-device rollout collection for batched envs, behind one small interface (``rollout()``, ``reset()``).
 
 - :class:`TorchRLRollouts`: torchrl's own ``Collector`` (one batch = one rollout), the trainer's
-  default: on the CPU it is within run-to-run noise of the hand-written loop, and on an H100 its 1.5-2.2
-  ms per step is small against the ~16 ms physics step at 4096 envs (``docs/BENCHMARKS.md``,
-  "Collector").
+  default: library code, and its overhead per step is small against the env step (measured in
+  ``docs/BENCHMARKS.md``, "Collector").
 - :class:`RolloutCollector`: the lean alternative, ``env.step_and_maybe_reset`` in a loop writing
   into one preallocated ``(num_envs, T)`` TensorDict; it can drop keys PPO does not need
-  (``("next", "height_map")``: a quarter of the rollout memory at 4096 x 24). Selected with
-  ``PPOConfig.collector = "lean"``; bit-identical data (tested).
+  (``("next", "height_map")``: GAE needs the next step's critic inputs, not the actor's), and over the
+  env's fused reset it reads nothing back to the host per step (torchrl's ``Collector`` reads its
+  trajectory ids once a step). Selected with ``PPOConfig.collector = "lean"``; bit-identical data (tested).
 
-Both keep everything on the env's device with no host round-trip per step.
+Both keep the rollout on the env's device: no copy to the host per step.
 """
 
 from __future__ import annotations
