@@ -12,11 +12,20 @@ in one CUDA graph and replayed alone: the physics ceiling. Also reported: the sh
 ``backend.step`` (CUDA events around it), the top kernels / ops of a short ``torch.profiler`` trace,
 and the contact-buffer peaks (``peak_nacon`` of ``naconmax``, ``peak_nefc`` of ``njmax``), so
 ``nconmax`` / ``njmax`` can be tuned. Medians of ``--repeats`` timed blocks. JSON to ``--out``.
+
+A/B of env settings: each ``--variant NAME:FIELD=VALUE,...`` (repeatable; any
+:class:`~glad_rl.envs.config.EnvConfig` field, values as Python literals; ``NAME:`` = the defaults) is
+measured in turn, ``--rounds`` times, in one process, so drift of the machine hits all of them alike;
+the printed table gives each variant's median over the rounds (the profile is taken in the first round):
+
+``python benchmarks/env_gpu.py --num-envs 1024,4096 --variant eager: --variant compiled:compile_math=True
+--rounds 2 --out results/``
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
 import functools
 import json
 import platform
@@ -75,14 +84,31 @@ class _PhysicsTimer:
         self.backend.step = self.inner
 
 
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``"name:a=1,b=True"`` -> ``("name", {"a": 1, "b": True})``."""
+    name, _, spec = text.partition(":")
+    if not name:
+        raise argparse.ArgumentTypeError(f"variant needs a name before ':', got {text!r}")
+    overrides = {}
+    for item in filter(None, spec.split(",")):
+        key, eq, value = item.partition("=")
+        if not eq:
+            raise argparse.ArgumentTypeError(f"expected FIELD=VALUE in variant {text!r}, got {item!r}")
+        overrides[key.strip()] = ast.literal_eval(value.strip())
+    return name, overrides
+
+
 def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.device, profile_steps: int,
-          out: Path, stage: int = 2, terrain: str | None = None, generic_reset: bool = False) -> dict:
+          profile_path: Path | None, stage: int = 2, terrain: str | None = None, generic_reset: bool = False,
+          overrides: dict | None = None, close: bool = False) -> dict:
+    """One env count: env vs raw physics, physics share, buffer peaks; a profile unless ``profile_path`` is
+    None."""
     import mujoco_warp as mjw
     import warp as wp
 
     t_build = time.perf_counter()
     env = make_env(backend="warp", num_envs=num_envs, stage=stage, terrain=terrain, device=str(device),
-                   seed=0)
+                   seed=0, **(overrides or {}))
     if generic_reset:  # torchrl's step_and_maybe_reset (host reads of the done flags) + the action check
         env.step_and_maybe_reset = functools.partial(EnvBase.step_and_maybe_reset, env)
     else:
@@ -128,10 +154,10 @@ def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.de
         raw_step()
         raw_s = [_timed(raw_step, steps, device) for _ in range(repeats)]
 
-    profile_rows = _profile(env_step, profile_steps, device, out / f"profile_{num_envs}.txt")
+    profile_rows = None if profile_path is None else _profile(env_step, profile_steps, device, profile_path)
     backend.check_overflow()
     env_t, raw_t = statistics.median(env_s), statistics.median(raw_s)
-    return {
+    result = {
         "num_envs": num_envs, "substeps": backend.substeps, "steps": steps, "repeats": repeats,
         "env_policy_steps_per_s": num_envs * steps / env_t,
         "raw_policy_steps_per_s": num_envs * steps / raw_t,
@@ -146,6 +172,9 @@ def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.de
         "hfield_cap_count": backend.hfield_cap_count,
         "profile_top": profile_rows,
     }
+    if close:  # an A/B builds one env per variant and round
+        env.close()
+    return result
 
 
 def _profile(env_step, n: int, device: torch.device, path: Path) -> list[dict]:
@@ -179,21 +208,31 @@ def main() -> None:
     p.add_argument("--generic-reset", action="store_true",
                    help="torchrl's generic step_and_maybe_reset and the action check (the path before the "
                         "env's fused reset); default: the fused reset, no action check")
+    p.add_argument("--variant", type=parse_variant, action="append", default=None,
+                   help="NAME:FIELD=VALUE,... (repeatable): an A/B of make_env overrides; 'NAME:' = defaults")
+    p.add_argument("--rounds", type=int, default=1, help="passes over the variants, in turn")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     counts = [int(v) for v in args.num_envs.split(",")]
-    if any(c < 1 for c in counts) or min(args.steps, args.warmup, args.repeats, args.profile_steps) < 1:
+    if any(c < 1 for c in counts) or min(args.steps, args.warmup, args.repeats, args.profile_steps,
+                                         args.rounds) < 1:
         raise ValueError(f"env counts and step counts must be >= 1, got {args}")
     device = torch.device(args.device)
     args.out.mkdir(parents=True, exist_ok=True)
 
+    variants = args.variant or [("default", {})]
+    ab = len(variants) > 1 or args.rounds > 1
     results = []
     for n in counts:
-        results.append(bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, args.out,
-                             args.stage, args.terrain, args.generic_reset))
-        r = results[-1]
-        print(f"[{n} envs] env {r['env_step_ms']:.2f} ms/step, raw {r['raw_step_ms']:.2f} ms/step, "
-              f"build+warmup {r['build_and_warmup_s']:.0f} s", flush=True)
+        for k in range(args.rounds):
+            for name, overrides in variants:
+                profile = None if k else args.out / (f"profile_{n}_{name}.txt" if ab else f"profile_{n}.txt")
+                r = bench(n, args.steps, args.warmup, args.repeats, device, args.profile_steps, profile,
+                          args.stage, args.terrain, args.generic_reset, overrides, close=ab)
+                results.append({"variant": name, "overrides": overrides, "round": k, **r})
+                print(f"[{n} envs{f', {name}, round {k}' if ab else ''}] env {r['env_step_ms']:.2f} ms/step, "
+                      f"raw {r['raw_step_ms']:.2f} ms/step, build+warmup {r['build_and_warmup_s']:.0f} s",
+                      flush=True)
     card = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
     meta = {"device": card, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d"),
             "command": "python benchmarks/env_gpu.py " + " ".join(
@@ -210,8 +249,17 @@ def main() -> None:
               f"{r['env_over_raw']:>8.2f} {100 * r['physics_share_of_env_time']:>8.0f}% "
               f"{r['peak_nacon']:>5}/{r['naconmax']:<5} {r['peak_nefc']:>4}/{r['njmax']:<5} "
               f"{r['overflow_count']:>8} {r['hfield_cap_count']:>10}")
-    print("\ntop ops per env step at", results[-1]["num_envs"], "envs (self time):")
-    for row in results[-1]["profile_top"]:
+    if ab:
+        print(f"\n{'envs':>6} {'variant':>16} {'env ms/step':>12} {'env steps/s':>12}  runs (ms)")
+        for n in counts:
+            for name, _ in variants:
+                runs = [r["env_step_ms"] for r in results if r["num_envs"] == n and r["variant"] == name]
+                med = statistics.median(runs)
+                print(f"{n:>6} {name:>16} {med:>12.2f} {n / med * 1e3:>12,.0f}  "
+                      + ", ".join(f"{x:.2f}" for x in runs))
+    last = next(r for r in reversed(results) if r["profile_top"] is not None)
+    print("\ntop ops per env step at", last["num_envs"], "envs (self time):")
+    for row in last["profile_top"]:
         print(f"  {row['self_ms_per_step']:8.3f} ms  x{row['calls']:<6} {row['name'][:80]}")
 
 

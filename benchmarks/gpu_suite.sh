@@ -9,10 +9,12 @@
 # benchmarks/summarize_gpu.py writes SUMMARY_JSON (default OUT_DIR/summary.json; commit it as
 # benchmarks/results/<YYYY-MM-DD>_<card>.json).
 # CPU smoke test of the script itself: SUITE_DEVICE=cpu SUITE_ENVS="2" SUITE_TERRAIN=flat bash ... OUT
+# SUITE_PRESET=walk runs the PPO iterations on that env preset (default: the env's default preset).
 set -u
 out=${1:?usage: gpu_suite.sh OUT_DIR [SUMMARY_JSON]}; summary=${2:-$out/summary.json}
 dev=${SUITE_DEVICE:-cuda}; read -r -a counts <<< "${SUITE_ENVS:-4096 8192}"
 terrain=(); [ -n "${SUITE_TERRAIN:-}" ] && terrain=(--terrain "$SUITE_TERRAIN")
+preset=(); [ -n "${SUITE_PRESET:-}" ] && preset=(--preset "$SUITE_PRESET")
 steps=${SUITE_STEPS:-24}; batch=${SUITE_BATCH:-24576}
 mkdir -p "$out"; export PYTHONUNBUFFERED=1
 quiet() { grep --line-buffered -v -E "^Module |^Warp |^   "; }
@@ -26,7 +28,7 @@ for n in "${counts[@]}"; do
   timeout 60 python benchmarks/env_gpu.py "${env_args[@]}" --generic-reset --out "$out/env_old_$n" 2>&1 | quiet
   encoders=glad,ame,ame_gc; [ $first = 1 ] || encoders=glad
   ppo_args=(--device "$dev" --backend warp --num-envs "$n" --encoders "$encoders" --stage 1 "${terrain[@]}"
-            --steps-per-env "$steps" --repeats 2)
+            "${preset[@]}" --steps-per-env "$steps" --repeats 2)
   timeout 120 python benchmarks/ppo_iteration.py "${ppo_args[@]}" --amp --out "$out/ppo_new_$n" 2>&1 | quiet
   timeout 120 python benchmarks/ppo_iteration.py "${ppo_args[@]}" --collector torchrl --generic-reset \
     --check-action --out "$out/ppo_old_$n" 2>&1 | quiet
