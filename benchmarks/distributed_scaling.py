@@ -21,7 +21,6 @@ CPU smoke check (gloo; a functional check, not a scaling measurement):
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import os
 import platform
@@ -34,15 +33,16 @@ from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "recipes"))
+import plot_training  # noqa: E402
+
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "ppo_glad.py"
 TIMES = ("collect_time_s", "update_time_s", "iteration_time_s", "env_steps_per_s")
 
 
 def read_scalar(run_dir: Path, name: str) -> list[float]:
-    """Values of ``<run>/logs/scalars/<name>.csv`` in iteration order (torchrl CSVLogger: step,value)."""
-    with (run_dir / "logs" / "scalars" / f"{name}.csv").open() as f:
-        rows = sorted((int(float(step)), float(value)) for step, value in csv.reader(f))
-    return [v for _, v in rows]
+    """Values of ``<run>/logs/scalars/<name>.csv`` in iteration order (the header row skipped)."""
+    return plot_training.read_scalar(run_dir, name)[1]
 
 
 def run_ranks(n: int, args: argparse.Namespace) -> dict:

@@ -12,7 +12,6 @@ Markdown table.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import os
@@ -24,25 +23,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
-from plot_training import plot_panels  # noqa: E402
+from plot_training import plot_panels, read_scalar  # noqa: E402
 
 CURVES = ("episode_length", "fall_rate", "lin_vel_error", "reward_per_step")
 
 
 def read_scalars(run: Path) -> dict[str, dict[int, float]]:
-    """Logged scalar name (reward terms as ``reward_terms/<name>``) -> {iteration: value}."""
-    out = {}
+    """Logged scalar name (reward terms as ``reward_terms/<name>``) -> {iteration: value}, finite values."""
     base = run / "logs" / "scalars"
-    for path in base.rglob("*.csv"):
-        values = {}
-        with path.open() as f:
-            for row in csv.reader(f):
-                try:
-                    values[int(float(row[0]))] = float(row[1])
-                except (ValueError, IndexError):
-                    continue
-        out[str(path.relative_to(base).with_suffix(""))] = values
-    return out
+    names = [str(p.relative_to(base).with_suffix("")) for p in base.rglob("*.csv")]
+    return {name: dict(zip(*read_scalar(run, name), strict=True)) for name in names}
 
 
 def finite_series(values: dict[int, float]) -> tuple[list[int], list[float]]:
