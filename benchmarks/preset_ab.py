@@ -3,10 +3,10 @@ fall rate and tracking error side by side (and their curves overlaid).
 
     python benchmarks/preset_ab.py --old 9f8dd68 --seeds 1 2 --iterations 200 --num-envs 16 --out runs/ab_walk
 
-Each run is ``recipes/ppo_glad.py --preset PRESET --terrain flat`` in a subprocess, the old one with a git
-worktree of ``--old`` first on ``PYTHONPATH``. Writes ``ab.json`` (means over the last ``--last``
-iterations of every logged scalar and reward term, per run) and ``ab.png`` under ``--out``, and prints a
-Markdown table.
+Each run is the recipe's demo config (flat ground) with ``--preset`` in a subprocess whose ``glad_rl`` is a
+git worktree of ``--old`` / ``--new`` (default: this tree); ``--override FIELD=VALUE`` changes the new
+side. Writes ``ab.json`` (means over the last ``--last`` iterations of every logged scalar and reward term,
+per run) and ``ab.png`` under ``--out``, and prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -42,19 +42,47 @@ def finite_series(values: dict[int, float]) -> tuple[list[int], list[float]]:
 
 
 def tail_mean(values: dict[int, float], last: int) -> float:
+    """Mean over the last ``last`` logged iterations (NaN if none)."""
     steps = sorted(values)[-last:]
-    finite = [values[s] for s in steps if math.isfinite(values[s])]
-    return statistics.fmean(finite) if finite else math.nan
+    return statistics.fmean(values[s] for s in steps) if steps else math.nan
 
 
-def train(tree: Path, seed: int, out: Path, args: argparse.Namespace) -> None:
+def head_mean(values: dict[int, float], first: int) -> float:
+    """Mean over the first ``first`` logged iterations (NaN if none)."""
+    steps = sorted(values)[:first]
+    return statistics.fmean(values[s] for s in steps) if steps else math.nan
+
+
+#: Trains one run in a subprocess whose ``glad_rl`` is the tree's: the recipe's no-flag demo config (flat
+#: ground) with the run's num_envs, iterations, seed and env overrides.
+_DRIVER = """
+import json, sys
+from glad_rl.training import build_trainer, small_demo_config
+a = json.loads(sys.argv[1])
+cfg = small_demo_config(num_envs=a["num_envs"], iterations=a["iterations"], seed=a["seed"], out=a["out"],
+                        checkpoint_every=10**6, env_overrides=a["env_overrides"])
+build_trainer(cfg).train(progress=False)
+"""
+
+
+def train(tree: Path, seed: int, out: Path, overrides: dict, args: argparse.Namespace) -> None:
     env = {**os.environ, "PYTHONPATH": f"{tree}{os.pathsep}{os.environ.get('PYTHONPATH', '')}",
            "OMP_NUM_THREADS": "1"}
-    cmd = [sys.executable, str(tree / "recipes" / "ppo_glad.py"), "--preset", args.preset,
-           "--terrain", "flat", "--num-envs", str(args.num_envs), "--iterations", str(args.iterations),
-           "--seed", str(seed), "--checkpoint-every", str(10**6), "--out", str(out), "--no-progress"]
-    print(" ".join(cmd), flush=True)
-    subprocess.run(cmd, env=env, check=True)
+    run = {"num_envs": args.num_envs, "iterations": args.iterations, "seed": seed, "out": str(out),
+           "env_overrides": {"preset": args.preset, **overrides}}
+    print(f"{tree}: {json.dumps(run)}", flush=True)
+    subprocess.run([sys.executable, "-c", _DRIVER, json.dumps(run)], env=env, check=True, cwd=tree)
+
+
+def parse_override(text: str) -> tuple[str, object]:
+    """``FIELD=VALUE`` with VALUE as JSON (numbers, true/false, null) or else a string."""
+    field, sep, value = text.partition("=")
+    if not sep or not field:
+        raise argparse.ArgumentTypeError(f"--override takes FIELD=VALUE, got {text!r}")
+    try:
+        return field, json.loads(value)
+    except json.JSONDecodeError:
+        return field, value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +90,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--old", required=True, help="git revision of the old code")
     p.add_argument("--new", default=None, help="git revision of the new code (default: this working tree)")
     p.add_argument("--preset", default="walk")
+    p.add_argument("--override", type=parse_override, action="append", default=[],
+                   help="FIELD=VALUE: an env config override of the new side (repeatable)")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     p.add_argument("--iterations", type=int, default=200)
     p.add_argument("--num-envs", type=int, default=16)
@@ -83,10 +113,12 @@ def main(argv: list[str] | None = None) -> int:
                     name = f"{label}_s{seed}"
                     run = args.out / name
                     if not (run / "checkpoints" / "last.pt").is_file():
-                        train(tree, seed, run, args)
+                        train(tree, seed, run, dict(args.override) if label == "new" else {}, args)
                     scalars = read_scalars(run)
                     curves[name] = {k: scalars[k] for k in CURVES if k in scalars}
                     results[name] = {k: tail_mean(v, args.last) for k, v in sorted(scalars.items())}
+                    results[name].update({f"{k} (first {args.last})": head_mean(scalars[k], args.last)
+                                          for k in CURVES if k in scalars})
         finally:
             for tree in trees.values():
                 if tree != ROOT:
@@ -97,8 +129,9 @@ def main(argv: list[str] | None = None) -> int:
     series = {name: {k: finite_series(v) for k, v in c.items()} for name, c in curves.items()}
     styles = {name: "-" if name.startswith("new") else "--" for name in series}
     plot_panels(series, CURVES, args.out / "ab.png", styles=styles)
-    keys = sorted({k for r in results.values() for k in r if k in CURVES or k.startswith("reward_terms")})
-    print(f"| scalar (mean of the last {args.last} iterations) | " + " | ".join(results) + " |")
+    shown = (*CURVES, "reward_terms")
+    keys = sorted({k for r in results.values() for k in r if k.split(" ")[0].split("/")[0] in shown})
+    print(f"| scalar (mean of the last {args.last} iterations, or the first) | " + " | ".join(results) + " |")
     print("|---|" + "---:|" * len(results))
     for key in keys:
         cells = [f"{results[n][key]:.4g}" if key in results[n] else "–" for n in results]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 from tensordict.nn import TensorDictModule
 from torchrl.objectives.value import GAE
@@ -90,3 +91,26 @@ def test_walk_layout_border_outlasts_an_episode_at_the_top_speed():
     # The nearest edge of every spawn slot lies beyond a straight walk at 1.5 m/s for 20 s.
     gap = torch.stack((slots[:, 0] - x0, x1 - slots[:, 0], slots[:, 1] - y0, y1 - slots[:, 1]), -1)
     assert gap.min().item() >= reach - 1e-4
+
+
+def _squat(env, z: float) -> None:
+    """Upright, hips and knees folded, the pelvis ``z`` m above the ground (at 0.12 its collider touches)."""
+    qpos = torch.as_tensor(g1.STAND_QPOS, dtype=torch.float32).repeat(2, 1)
+    for side, (joint, q) in ((s, jq) for s in ("left", "right")
+                             for jq in (("hip_pitch", -2.0), ("knee", 2.6), ("ankle_pitch", -0.6))):
+        qpos[:, 7 + g1.JOINT_NAMES.index(f"{side}_{joint}_joint")] = q
+    qpos[:, 2] = z
+    env.backend.set_state(torch.ones(2, dtype=torch.bool), qpos, torch.zeros(2, env.backend.model.nv))
+
+
+@pytest.mark.parametrize("z, overrides, falls", [
+    (0.25, {}, True),  # the pelvis under 0.35 m
+    (0.25, {"min_base_height": 0.0}, False),
+    (0.12, {"min_base_height": 0.0}, True),  # the pelvis touches the ground
+    (0.12, {"min_base_height": 0.0, "fatal_contacts": False}, False),  # mjlab's: only the tilt
+])
+def test_height_and_contact_falls_can_be_switched_off(z, overrides, falls):
+    env, td = _edge_env(**overrides)
+    _squat(env, z)
+    nxt = _step(env, td)
+    assert nxt["fell"].all() == falls and nxt["terminated"].all() == falls and not nxt["nan_reset"].any()

@@ -116,7 +116,8 @@ class TerminationConfig:
 
     episode_length_s: float = 20.0
     max_tilt_rad: float = 1.0  # fall: angle between base z and world z (mjlab: 70 deg)
-    min_base_height: float = 0.35  # fall: pelvis height above the terrain under it (m); standing 0.755
+    min_base_height: float = 0.35  # fall: pelvis lower above the terrain (m; standing 0.755; 0: off)
+    fatal_contacts: bool = True  # fall: a pelvis / torso / head terrain contact
     terrain_margin: float = 1.0  # m; the map reaches 1.0 m ahead of the base, so it stays on the grid
     max_joint_vel: float = 200.0  # exploding state: |qvel| above this (rad/s, m/s) -> nan_reset
 

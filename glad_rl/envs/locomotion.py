@@ -393,7 +393,7 @@ class G1LocomotionEnv(EnvBase):
         base = s["base_pos_w"]
         height = base[:, 2] - self.scene.sampler.sample(base[:, :2])
         tilted = -s["gravity_b"][:, 2] < math.cos(tc.max_tilt_rad)
-        fell = (tilted | (height < tc.min_base_height) | s["fatal_contact"]) & ~bad
+        fell = (tilted | (height < tc.min_base_height) | (s["fatal_contact"] & tc.fatal_contacts)) & ~bad
         off = torch.zeros_like(fell)
         if self.scene.bounds is not None:
             x0, x1, y0, y1 = self.scene.bounds
