@@ -28,29 +28,15 @@ from plot_training import plot_panels, read_scalar  # noqa: E402
 CURVES = ("episode_length", "fall_rate", "lin_vel_error", "reward_per_step")
 
 
-def read_scalars(run: Path) -> dict[str, dict[int, float]]:
-    """Logged scalar name (reward terms as ``reward_terms/<name>``) -> {iteration: value}, finite values."""
+def read_scalars(run: Path) -> dict[str, tuple[list[int], list[float]]]:
+    """Logged scalar name (reward terms as ``reward_terms/<name>``) -> (iterations, finite values)."""
     base = run / "logs" / "scalars"
     names = [str(p.relative_to(base).with_suffix("")) for p in base.rglob("*.csv")]
-    return {name: dict(zip(*read_scalar(run, name), strict=True)) for name in names}
+    return {name: read_scalar(run, name) for name in names}
 
 
-def finite_series(values: dict[int, float]) -> tuple[list[int], list[float]]:
-    """(iterations, values) in order, NaN rows (no episode finished) dropped."""
-    steps = [s for s in sorted(values) if math.isfinite(values[s])]
-    return steps, [values[s] for s in steps]
-
-
-def tail_mean(values: dict[int, float], last: int) -> float:
-    """Mean over the last ``last`` logged iterations (NaN if none)."""
-    steps = sorted(values)[-last:]
-    return statistics.fmean(values[s] for s in steps) if steps else math.nan
-
-
-def head_mean(values: dict[int, float], first: int) -> float:
-    """Mean over the first ``first`` logged iterations (NaN if none)."""
-    steps = sorted(values)[:first]
-    return statistics.fmean(values[s] for s in steps) if steps else math.nan
+def mean(values: list[float]) -> float:
+    return statistics.fmean(values) if values else math.nan
 
 
 #: Trains one run in a subprocess whose ``glad_rl`` is the tree's: the recipe's no-flag demo config (flat
@@ -100,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict[str, float]] = {}
-    curves: dict[str, dict[str, dict[int, float]]] = {}
+    curves: dict[str, dict[str, tuple[list[int], list[float]]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         trees = {"old": Path(tmp) / "old", "new": Path(tmp) / "new" if args.new else ROOT}
         for label, rev in (("old", args.old), ("new", args.new)):
@@ -116,8 +102,8 @@ def main(argv: list[str] | None = None) -> int:
                         train(tree, seed, run, dict(args.override) if label == "new" else {}, args)
                     scalars = read_scalars(run)
                     curves[name] = {k: scalars[k] for k in CURVES if k in scalars}
-                    results[name] = {k: tail_mean(v, args.last) for k, v in sorted(scalars.items())}
-                    results[name].update({f"{k} (first {args.last})": head_mean(scalars[k], args.last)
+                    results[name] = {k: mean(v[-args.last:]) for k, (_, v) in sorted(scalars.items())}
+                    results[name].update({f"{k} (first {args.last})": mean(scalars[k][1][:args.last])
                                           for k in CURVES if k in scalars})
         finally:
             for tree in trees.values():
@@ -126,9 +112,8 @@ def main(argv: list[str] | None = None) -> int:
                                    check=False)
     (args.out / "ab.json").write_text(json.dumps({"args": {k: str(v) for k, v in vars(args).items()},
                                                    "last_means": results}, indent=2))
-    series = {name: {k: finite_series(v) for k, v in c.items()} for name, c in curves.items()}
-    styles = {name: "-" if name.startswith("new") else "--" for name in series}
-    plot_panels(series, CURVES, args.out / "ab.png", styles=styles)
+    styles = {name: "-" if name.startswith("new") else "--" for name in curves}
+    plot_panels(curves, CURVES, args.out / "ab.png", styles=styles)
     shown = (*CURVES, "reward_terms")
     keys = sorted({k for r in results.values() for k in r if k.split(" ")[0].split("/")[0] in shown})
     print(f"| scalar (mean of the last {args.last} iterations, or the first) | " + " | ".join(results) + " |")
