@@ -219,6 +219,9 @@ ENV_PRESETS: dict[str, dict] = {
         "layout_border": _WALK_BORDER,
     },
 }
+#: ``"stand"``: the walk preset with every command (0, 0, 0) (mjlab's standing share at 1), nothing else
+#: changed: the first skill a policy trained on a CPU can show (the G1 falls in 1.4 s under zero actions).
+ENV_PRESETS["stand"] = {**ENV_PRESETS["walk"], "standing_fraction": 1.0}
 
 
 def __getattr__(name: str):
