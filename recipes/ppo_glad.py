@@ -101,6 +101,7 @@ PPO_HELP = {
     "value_coeff": "weight of the value loss",
     "clip_value": "clip the value loss as the ratio is clipped",
     "normalize_advantage": "normalise the advantages over the whole rollout",
+    "init_action_std": "action std the policy starts from (policy units; rsl_rl init_noise_std)",
     "collector": "rollout collector: torchrl (torchrl's Collector) or lean (glad_rl's RolloutCollector)",
     "amp": "terrain encoders in bf16 under autocast (MLPs, action distribution, log-probs stay float32)",
     "compile": "torch.compile the CNNs, attention blocks and MLPs (glad_rl.modules.compile_networks)",

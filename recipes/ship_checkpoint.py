@@ -6,8 +6,9 @@
 Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.load_policy``,
 ``recipes/eval_glad.py``, ``recipes/export_policy.py`` and ``--init-from``; no optimiser moments, so a
 ``--resume`` of it restarts Adam's) and ``checkpoints/<name>.json``: commit, command(s), iterations,
-env steps, training wall time (the run's logged ``iteration_time_s``), card, and the quality-check
-numbers of ``--walk`` (a ``recipes/eval_walk.py`` ``walk.json``) when given.
+env steps, training wall time (the run's logged ``iteration_time_s``, also as ``train_minutes``), the
+machine (``--card``, else this machine's CPU and core count), and the quality-check numbers of ``--walk``
+(a ``recipes/eval_walk.py`` ``walk.json``) and ``--stand`` (a ``recipes/eval_stand.py`` JSON) when given.
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
+import platform
 import subprocess
 import sys
 import time
@@ -40,6 +43,18 @@ def git_commit() -> str | None:
         return None
 
 
+def this_machine() -> str:
+    """This machine's CPU model and core count, e.g. ``"Intel(R) Xeon(R) Processor @ 2.00GHz, 2 cores"``."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        model = names[0] if names else model
+    except OSError:
+        pass  # no /proc (not Linux): platform's name stays
+    return f"{model}, {os.cpu_count()} cores"
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="training checkpoint (.pt)")
@@ -48,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--command", action="append", default=[], help="a command that made it (repeatable)")
     p.add_argument("--card", default=None, help="the accelerator it trained on")
     p.add_argument("--walk", default=None, help="walk.json of recipes/eval_walk.py on this checkpoint")
+    p.add_argument("--stand", default=None, help="the JSON of recipes/eval_stand.py on this checkpoint")
     p.add_argument("--note", default=None, help="free text for the sidecar")
     p.add_argument("--out", default="checkpoints", help="output directory")
     args = p.parse_args(argv)
@@ -72,15 +88,19 @@ def main(argv: list[str] | None = None) -> int:
     cfg = state["config"]
     iterations = int(state["iteration"])
     run = Path(args.run) if args.run else None
+    wall = logged_sum(run, "iteration_time_s") if run else None
     meta = {
         "name": args.name, "file": path.name, "bytes": size, "commit": git_commit(),
         "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],
         "iterations": iterations,
         "env_steps": iterations * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
         "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_overrides": cfg["env_overrides"],
-        "seed": cfg["seed"], "train_wall_time_s": logged_sum(run, "iteration_time_s") if run else None,
-        "card": args.card, "shipped": time.strftime("%Y-%m-%d"), "note": args.note,
+        "seed": cfg["seed"], "train_wall_time_s": wall,
+        "train_minutes": None if wall is None else round(wall / 60, 1),
+        "card": args.card, "machine": args.card or this_machine(), "shipped": time.strftime("%Y-%m-%d"),
+        "note": args.note,
         "walk_check": json.loads(Path(args.walk).read_text()) if args.walk else None,
+        "stand_check": json.loads(Path(args.stand).read_text()) if args.stand else None,
     }
     sidecar = path.with_suffix(".json")
     sidecar.write_text(json.dumps(meta, indent=2) + "\n")

@@ -25,6 +25,8 @@ value MLPs read ``concat(proprio, terrain_embedding)``.
 
 from __future__ import annotations
 
+import math
+
 import torch
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictSequential
 from torch import nn
@@ -107,6 +109,7 @@ def make_actor_critic(
     seed: int = 42,
     device: torch.device | str | None = None,
     critic_max_rows: int | None = 16384,
+    init_action_std: float = 1.0,
     **encoder_kwargs,
 ) -> tuple[ProbabilisticActor, ValueOperator]:
     """Build the PPO actor and critic around one shared terrain encoder.
@@ -129,10 +132,14 @@ def make_actor_critic(
         seed: seeds parameter initialisation (under a forked RNG, global state untouched) and the Gumbel
             generator (paper: seed 42 for everything).
         critic_max_rows: rows per chunk of a no-grad critic pass (:class:`CriticNet`; None: no chunking).
+        init_action_std: the action std the policy starts from, in policy units (rsl_rl's
+            ``init_noise_std``, 1.0).
         encoder_kwargs: forwarded to the encoder constructor (e.g. ``k``, ``num_heads``, ``embed_dim``).
     """
     if encoder not in ENCODERS:
         raise ValueError(f"unknown encoder {encoder!r}; valid: {sorted(ENCODERS)}")
+    if not init_action_std > 0:
+        raise ValueError(f"init_action_std must be > 0, got {init_action_std!r}")
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         actor_encoder = make_encoder(encoder, actor_proprio_dim, map_geometry, seed=seed, **encoder_kwargs)
@@ -141,7 +148,8 @@ def make_actor_critic(
         hidden = list(MLP_HIDDEN)
         policy_mlp = MLP(actor_proprio_dim + emb, action_dim, num_cells=hidden, activation_class=nn.ELU)
         value_mlp = MLP(critic_proprio_dim + emb, 1, num_cells=hidden, activation_class=nn.ELU)
-        scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp", init_value=0.0)
+        scale = AddStateIndependentNormalScale(action_dim, scale_mapping="exp",
+                                               init_value=math.log(init_action_std))
     backbone = TensorDictSequential(
         terrain_encoder_module(actor_encoder, map_key, proprio_key, embedding_key, gumbel_noise_key),
         TensorDictModule(policy_mlp, in_keys=[proprio_key, embedding_key], out_keys=["loc"]),

@@ -114,7 +114,7 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
     actor, critic = g1_actor_critic(
         cfg.encoder, env_map_config(env, cfg), action_dim=env.action_spec.shape[-1],
         proprio_key=NORM_KEYS["actor"][1], critic_proprio_key=NORM_KEYS["critic"][1],
-        seed=seed, device=env.device)
+        seed=seed, device=env.device, init_action_std=cfg.ppo.init_action_std)
     curriculum = None
     if isinstance(env, TransformedEnv):
         transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]

@@ -64,6 +64,7 @@ class PPOConfig:
     value_coeff: float = 1.0  # legged_gym value_loss_coef
     clip_value: bool = True  # legged_gym use_clipped_value_loss
     normalize_advantage: bool = True  # rsl_rl normalises advantages over the whole rollout
+    init_action_std: float = 1.0  # rsl_rl init_noise_std: the policy's action std at the start
     collector: str = "torchrl"  # torchrl's Collector, or "lean" (glad_rl.collectors.RolloutCollector)
     # Speed knobs (ours, not rsl_rl's): the terrain encoders compute in bf16 under autocast (MLPs, action
     # distribution and log-probabilities stay float32), and torch.compile of the CNNs, attention blocks
@@ -79,7 +80,8 @@ class PPOConfig:
         for name in ("steps_per_env", "epochs", "minibatches"):
             if getattr(self, name) < 1:
                 raise bad(f"{{{name}}} must be >= 1, got {_text(getattr(self, name))}", name)
-        for name in ("clip_epsilon", "lr", "lr_min", "lr_max", "desired_kl", "max_grad_norm"):
+        for name in ("clip_epsilon", "lr", "lr_min", "lr_max", "desired_kl", "max_grad_norm",
+                     "init_action_std"):
             if not getattr(self, name) > 0:
                 raise bad(f"{{{name}}} must be > 0, got {_text(getattr(self, name))}", name)
         for name in ("gamma", "lmbda"):

@@ -160,12 +160,15 @@ class PPOTrainer:
             if p.normalize_advantage:  # over the whole rollout (all ranks'), as rsl_rl does
                 mean, std = self.dist.mean_std(adv)
                 batch.set("advantage", (adv - mean) / (std + 1e-8))
-        flat = batch.reshape(-1)
+        # The losses read the step's own entries only (GAE has turned "next" into advantage and value
+        # target): the minibatch gathers copy half as much without it.
+        flat = batch.exclude("next").reshape(-1)
         n = flat.shape[0]
         mb_size = n // p.minibatches
         if mb_size < 1:
             raise ValueError(f"{p.minibatches} minibatches need at least as many samples, got {n}")
         sums: dict[str, torch.Tensor] = {}
+        lrs: list[float] = []  # the rate each minibatch's step used
         steps = 0
         for _ in range(p.epochs):
             perm = torch.randperm(n, generator=self.minibatch_rng, device=self.device)
@@ -189,6 +192,7 @@ class PPOTrainer:
                 params = self.optimizer.param_groups[0]["params"]
                 self.dist.average_gradients_(params)
                 torch.nn.utils.clip_grad_norm_(params, p.max_grad_norm)
+                lrs.append(self.optimizer.param_groups[0]["lr"])
                 self.optimizer.step()
                 if p.adaptive_lr:
                     self.lr_schedule.step(kl)
@@ -201,7 +205,9 @@ class PPOTrainer:
         means = self.dist.sum_(torch.stack([sums[k] for k in keys])) / self.dist.world_size
         stats = dict(zip(keys, (means / steps).tolist(), strict=True))
         stats["kl"] = sums["kl"] / steps
-        stats["lr"] = self.lr_schedule.lr
+        stats["lr"] = self.lr_schedule.lr  # after the update: the rate the next iteration starts with
+        # The adaptive schedule moves the rate every minibatch: what this update's steps used.
+        stats.update(lr_mean=sum(lrs) / len(lrs), lr_min=min(lrs), lr_max=max(lrs))
         return stats
 
     def train_iteration(self) -> dict[str, float]:
