@@ -183,6 +183,18 @@ def test_unknown_encoder_name_raises_listing_valid():
         make_actor_critic("gladx", *G1)
 
 
+@pytest.mark.parametrize("std", [1.0, 0.5])
+def test_the_policy_starts_from_the_given_action_std(std):
+    actor, _ = make_actor_critic("glad", *G1, init_action_std=std)
+    td = actor(_obs((4,)))
+    assert torch.allclose(td["scale"], torch.full((4, NUM_JOINTS), std))
+
+
+def test_a_non_positive_action_std_is_refused():
+    with pytest.raises(ValueError, match="init_action_std must be > 0, got 0.0"):
+        make_actor_critic("glad", *G1, init_action_std=0.0)
+
+
 def test_sizes_and_map_come_from_the_caller():
     """make_actor_critic keeps no default sizes or map: the env owns them, and g1_actor_critic passes
     them; an actor built for one map refuses another, naming both."""

@@ -49,7 +49,8 @@ def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsy
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     assert ckpt["iteration"] == small_demo_config().iterations
     assert ckpt["encoder"] == "glad"
-    for name in ("episode_return", "reward_per_step", "terrain_level", "kl", "lr", "loss_critic",
+    for name in ("episode_return", "reward_per_step", "terrain_level", "kl", "lr", "lr_mean", "lr_min",
+                 "lr_max", "loss_critic",
                  "env_steps_per_s", "iteration_time_s", "fall_rate", "episode_length"):
         lines = (run / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
         assert lines[0] == "iteration,value" and len(lines) == 1 + small_demo_config().iterations, name
@@ -364,3 +365,19 @@ def test_ctrl_c_while_the_recipe_imports_is_one_line(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "ppo_glad.py: interrupted while starting: nothing saved\n" and proc.stdout == ""
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_update_logs_the_learning_rates_its_minibatches_used(tmp_path):
+    """The adaptive schedule moves the rate every minibatch: the update reports the mean, minimum and
+    maximum of the rates its optimiser steps used beside the rate it ends on; a fixed rate reads the same
+    in all four."""
+    for adaptive in (True, False):
+        ppo = PPOConfig(steps_per_env=4, epochs=2, minibatches=2, adaptive_lr=adaptive)
+        trainer = build_trainer(tiny_cfg(tmp_path / str(adaptive), ppo=ppo))
+        m = trainer.train_iteration()
+        assert m["lr_min"] <= m["lr_mean"] <= m["lr_max"]
+        if adaptive:
+            assert m["lr_min"] <= ppo.lr <= m["lr_max"]  # the first step uses the initial rate
+        else:
+            assert m["lr_min"] == m["lr_mean"] == m["lr_max"] == m["lr"] == ppo.lr
+        trainer.env.close()
