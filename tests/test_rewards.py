@@ -2,33 +2,30 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest
 import torch
 
 from glad_rl.envs import make_env
-from glad_rl.envs.config import ENV_PRESETS, REWARD_PARAMS, RewardConfig, make_config
+from glad_rl.envs.config import RewardConfig, make_config
 from glad_rl.envs.rewards import (
-    TERMS,
     RewardInputs,
+    RewardTerm,
     compute_reward_terms,
-    posture_std_walking,
-    reward_term,
+    per_joint_std,
     swing_peak_update,
 )
 from glad_rl.envs.robots import g1
 
 
-def test_every_weight_field_is_a_declared_term_and_only_nonzero_weights_are_computed():
-    fields = {f.name for f in dataclasses.fields(RewardConfig)}
-    assert fields - REWARD_PARAMS == set(TERMS) and REWARD_PARAMS <= fields
-    assert all(getattr(RewardConfig(), name) == term.weight for name, term in TERMS.items())
-    cfg = RewardConfig(alive=0.0, posture=1.0)
-    assert "alive" not in cfg.weights() and cfg.weights()["posture"] == 1.0
-    with pytest.raises(TypeError, match="tracking_sigma"):
-        reward_term(1.0, tracking_sigma=0.3)(lambda x, p: x)
+def test_every_field_is_a_term_owning_its_parameters_and_only_nonzero_weights_are_computed():
+    terms = RewardConfig().terms()
+    assert terms and all(isinstance(term, RewardTerm) for term in terms.values())
+    cfg = make_config(1, alive=0.0, posture=1.0)
+    assert "alive" not in cfg.rewards.weights() and cfg.rewards.weights()["posture"] == 1.0
+    walk = make_config(1, "walk", **{"foot_clearance.target_height": 0.2})
+    assert walk.rewards.foot_clearance.target_height == 0.2 and walk.rewards.foot_swing_height.target_height == 0.1
 
 
 def _inputs(n=4, **kw):
@@ -133,15 +130,15 @@ def test_swing_peak_grows_in_the_air_and_is_read_at_touchdown():
 
 def test_posture_std_table_must_cover_every_joint():
     with pytest.raises(ValueError, match="left_hip_pitch_joint"):
-        posture_std_walking(g1.JOINT_NAMES, (("knee", 0.3),))
+        per_joint_std(g1.JOINT_NAMES, (("knee", 0.3),))
     with pytest.raises(ValueError, match="must be > 0"):
-        posture_std_walking(("knee",), (("knee", 0.0),))
+        per_joint_std(("knee",), (("knee", 0.0),))
 
 
 def test_presets_apply_before_overrides_and_are_recorded():
     cfg = make_config(1, preset="walk", alive=0.5)
-    assert cfg.preset == "walk" and cfg.rewards.alive == 0.5 and cfg.rewards.termination == 0.0
-    assert cfg.commands.standing_fraction == ENV_PRESETS["walk"]["standing_fraction"]
+    assert cfg.preset == "walk" and cfg.rewards.alive.weight == 0.5 and cfg.rewards.termination.weight == 0.0
+    assert cfg.commands.standing_fraction == 0.1
     assert "flat" in cfg.layout_types and make_config(1).preset == "paper"
     with pytest.raises(ValueError, match="unknown preset 'fast'"):
         make_config(1, preset="fast")

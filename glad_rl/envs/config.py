@@ -1,4 +1,5 @@
-"""Typed configuration of the G1 locomotion env (every number here is a default, overridable by name).
+"""Typed configuration of the G1 locomotion env: the sections, the presets that fill them, and the one path
+every override takes (:func:`make_config`, :func:`with_overrides`).
 
 Paper numbers ("Observation Space", "Action Space", "Training Details" of glad_paper.tex): policy 50 Hz,
 map 1.6 m x 1.0 m at 0.05 m (33 x 21 x 3), vx ~ U(0, 1.5) m/s, vy = 0, resampled every 10 s, yaw rate
@@ -9,17 +10,19 @@ marked with their source (legged_gym / mjlab conventions) or as our choice.
 
 from __future__ import annotations
 
-import dataclasses
+import copy
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:  # loaded on first use by __getattr__ below
-    from glad_rl.envs.rewards import POSTURE_STD_WALKING, REWARD_PARAMS, RewardConfig
+from glad_rl.envs.rewards import RewardConfig
+from glad_rl.envs.typed_tree import Path, from_dict, leaf_paths, set_path
 
 __all__ = ["SimConfig", "MapConfig", "CommandConfig", "RewardConfig", "TerminationConfig",
-           "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "REWARD_PARAMS", "POSTURE_STD_WALKING",
-           "COURSE_LENGTH", "COURSE_NAMES", "COURSE_VX", "make_config"]
+           "RandomizationConfig", "EnvConfig", "ENV_PRESETS", "paper_config", "walk_config", "stand_config",
+           "COURSE_LENGTH", "COURSE_NAMES", "COURSE_VX", "make_config", "with_overrides", "with_stage",
+           "override_names", "env_config_from_dict"]
 
 #: The four test courses (paper, "Unseen Terrain Performance") by name, with the forward speed (m/s) the
 #: env commands on each in eval mode: 1.0 on a and b, 0.8 on c and d.
@@ -126,7 +129,8 @@ class TerminationConfig:
 class RandomizationConfig:
     """Stage-2 randomisation (paper: observation noise, map drift, pushes, torso mass, friction).
 
-    ``None`` switches of :func:`make_config` pick stage 1 = all off (perfect perception), stage 2 = all on.
+    The five switches are the stage's (:func:`paper_config`): stage 1 all off (perfect perception), stage 2
+    all on.
     Magnitudes: uniform noise as in legged_gym (ang vel 0.2, gravity 0.05, joint pos 0.01, joint vel 1.5),
     the rest our choice.
     """
@@ -154,12 +158,12 @@ class RandomizationConfig:
 class EnvConfig:
     """Everything :class:`~glad_rl.envs.locomotion.G1LocomotionEnv` needs besides backend and terrain."""
 
-    stage: int = 1
-    preset: str = "paper"  # the named set of reward / command / layout choices applied (ENV_PRESETS)
+    stage: int = 1  # set by the preset function (make_config), not by an override
+    preset: str = "paper"  # the preset it was made from (ENV_PRESETS); set by it, not by an override
     sim: SimConfig = field(default_factory=SimConfig)
     map: MapConfig = field(default_factory=MapConfig)
     commands: CommandConfig = field(default_factory=CommandConfig)
-    rewards: RewardConfig = field(default_factory=lambda: __getattr__("RewardConfig")())
+    rewards: RewardConfig = field(default_factory=RewardConfig)
     terminations: TerminationConfig = field(default_factory=TerminationConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     action_clip: float = 3.0  # actions clipped to [-clip, clip] policy units before scaling
@@ -191,52 +195,128 @@ class EnvConfig:
 #: terrain margin) inside the grid: 30 - 4 + 1 = 27 m, rounded up (slots sit on grid points).
 _WALK_BORDER = 28.0
 
-#: Named complete sets of reward, command and layout choices (overrides by field name, as
-#: :func:`make_config` takes them). ``"paper"``: the defaults above (legged_gym / unitree_rl_gym terms with a
-#: termination penalty and an alive bonus). ``"walk"``: mjlab 1.6.0's G1 velocity task
-#: (``mjlab/tasks/velocity/velocity_env_cfg.py``, ``config/g1/env_cfgs.py``), term by term in
-#: docs/ARCHITECTURE.md "Reward terms": its rewards, weights and parameters, its command mix, its 70 deg
-#: fall, flat tiles in the curriculum layout (2 of 9 terrain columns) and a border no robot walks off in an
-#: episode. Kept different: action rate -0.01 (legged_gym's), not mjlab's -0.1, which taught our robots to
-#: end their episodes early (docs/RESULTS.md); the paper's commands (vx >= 0, vy = 0, vx up to 1.5 m/s
-#: reached by a command-range curriculum from 1.0) and observations (no base linear velocity for the
-#: actor); no randomisation in stage 1 (the paper's stage 1 has perfect perception).
-ENV_PRESETS: dict[str, dict] = {
-    "paper": {},
-    "walk": {
-        "track_lin_vel_xy": 0.0, "track_ang_vel_z": 0.0, "track_lin_vel": 2.0, "track_ang_vel": 2.0,
-        "tracking_sigma": 0.25, "tracking_sigma_yaw": 0.5, "lin_vel_z": 0.0, "ang_vel_xy": 0.0,
-        "orientation": 0.0, "upright": 1.0, "posture": 1.0, "body_ang_vel": -0.05, "angular_momentum": -0.02,
-        "joint_limits": -1.0, "joint_soft_limit_factor": 0.9, "torques": 0.0, "action_rate": -0.01,
-        "feet_air_time": 0.0, "feet_slip": -0.1, "slip_command_threshold": 0.05, "foot_clearance": -2.0,
-        "foot_swing_height": -0.25, "soft_landing": -1e-5, "self_collisions": -4.0,
-        "undesired_contacts": 0.0, "termination": 0.0, "alive": 0.0,
-        "heading_fraction": 0.3, "forward_fraction": 0.2, "standing_fraction": 0.1, "resample_s": (3.0, 8.0),
-        "yaw_rate_limit": 0.5, "vx_start_max": 1.0,
-        "max_tilt_rad": math.radians(70.0),
-        "layout_types": ("flat", "flat", "stairs_up", "stairs_down", "random_grid", "random_rough", "slopes",
-                         "stepping_stones", "gaps"),
-        "layout_border": _WALK_BORDER,
-    },
-}
-#: ``"stand"``: the walk preset with every command (0, 0, 0) (mjlab's standing share at 1), nothing else
-#: changed: the first skill a policy trained on a CPU can show (the G1 falls in 1.4 s under zero actions).
-ENV_PRESETS["stand"] = {**ENV_PRESETS["walk"], "standing_fraction": 1.0}
+
+def paper_config(stage: int = 1) -> EnvConfig:
+    """The paper's env: the defaults above (legged_gym / unitree_rl_gym reward terms with a termination
+    penalty and an alive bonus); stage 2 switches on observation noise, map drift, pushes, friction and
+    torso-mass randomisation."""
+    cfg = EnvConfig(stage=stage, preset="paper")
+    if stage == 2:
+        r = cfg.randomization
+        r.obs_noise = r.map_drift = r.pushes = r.friction = r.torso_mass = True
+    return cfg
 
 
-def __getattr__(name: str):
-    """``RewardConfig``, ``REWARD_PARAMS``, ``POSTURE_STD_WALKING``: from ``glad_rl.envs.rewards`` on first
-    use (PEP 562), since the terms that declare them import torch and this module must not (``--help``)."""
-    if name in ("RewardConfig", "REWARD_PARAMS", "POSTURE_STD_WALKING"):
-        from glad_rl.envs import rewards
+def walk_config(stage: int = 1) -> EnvConfig:
+    """The paper's env with mjlab 1.6.0's G1 velocity task (``mjlab/tasks/velocity/velocity_env_cfg.py``,
+    ``config/g1/env_cfgs.py``), term by term in docs/ARCHITECTURE.md "Reward terms": its rewards, weights
+    and parameters, its command mix, its 70 deg fall, flat tiles in the curriculum layout (2 of 9 terrain
+    columns) and a border no robot walks off in an episode.
 
-        return getattr(rewards, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    Kept different: action rate -0.01 (legged_gym's), not mjlab's -0.1, which taught our robots to end
+    their episodes early (docs/RESULTS.md); the paper's commands (vx >= 0, vy = 0, vx up to 1.5 m/s reached
+    by a command-range curriculum from 1.0) and observations (no base linear velocity for the actor); no
+    randomisation in stage 1 (the paper's stage 1 has perfect perception).
+    """
+    cfg = paper_config(stage)
+    cfg.preset = "walk"
+    r = cfg.rewards
+    for legged_gym_only in (r.track_lin_vel_xy, r.track_ang_vel_z, r.lin_vel_z, r.ang_vel_xy, r.orientation,
+                            r.torques, r.feet_air_time, r.undesired_contacts, r.termination, r.alive):
+        legged_gym_only.weight = 0.0
+    r.track_lin_vel.weight, r.track_lin_vel.sigma = 2.0, 0.25
+    r.track_ang_vel.weight, r.track_ang_vel.sigma = 2.0, 0.5
+    r.upright.weight = 1.0
+    r.posture.weight = 1.0
+    r.body_ang_vel.weight = -0.05
+    r.angular_momentum.weight = -0.02
+    r.joint_limits.weight, r.joint_limits.soft_limit_factor = -1.0, 0.9
+    r.action_rate.weight = -0.01
+    r.feet_slip.weight, r.feet_slip.command_threshold = -0.1, 0.05
+    r.foot_clearance.weight = -2.0
+    r.foot_swing_height.weight = -0.25
+    r.soft_landing.weight = -1e-5
+    r.self_collisions.weight = -4.0
+    c = cfg.commands
+    c.heading_fraction, c.forward_fraction, c.standing_fraction = 0.3, 0.2, 0.1
+    c.resample_s, c.yaw_rate_limit, c.vx_start_max = (3.0, 8.0), 0.5, 1.0
+    cfg.terminations.max_tilt_rad = math.radians(70.0)
+    cfg.layout_types = ("flat", "flat", "stairs_up", "stairs_down", "random_grid", "random_rough", "slopes",
+                        "stepping_stones", "gaps")
+    cfg.layout_border = _WALK_BORDER
+    return cfg
+
+
+def stand_config(stage: int = 1) -> EnvConfig:
+    """The walk preset with every command (0, 0, 0) (mjlab's standing share at 1), nothing else changed:
+    the first skill a policy trained on a CPU can show (the G1 falls in 1.4 s under zero actions)."""
+    cfg = walk_config(stage)
+    cfg.preset = "stand"
+    cfg.commands.standing_fraction = 1.0
+    return cfg
+
+
+#: The presets by name, for ``--preset`` and :func:`make_config`: each a function of the stage that returns
+#: the whole config (a variant derives from its base's function).
+ENV_PRESETS: dict[str, Callable[[int], EnvConfig]] = {
+    "paper": paper_config, "walk": walk_config, "stand": stand_config}
+
+#: Fields a preset function sets and no override may change.
+_NOT_OVERRIDABLE = {("stage",): "the stage", ("preset",): "the preset"}
+
+
+@functools.cache
+def _names() -> tuple[dict[str, Path], dict[str, list[str]]]:
+    """(name -> path, ambiguous short name -> the full names it could mean); see :func:`override_names`."""
+    paths = {p: h for p, h in leaf_paths(EnvConfig).items() if p not in _NOT_OVERRIDABLE}
+    full = {".".join(p): p for p in paths}
+    short: dict[str, list[Path]] = {}
+    for p in paths:
+        if len(p) > 1:
+            short.setdefault(".".join(p[1:]), []).append(p)
+        if p[0] == "rewards" and p[-1] == "weight":
+            short.setdefault(p[1], []).append(p)
+    names, ambiguous = dict(full), {}
+    for name, found in short.items():
+        if name in full or len(found) > 1:
+            ambiguous[name] = sorted(".".join(p) for p in found)
+        else:
+            names[name] = found[0]
+    return names, ambiguous
+
+
+def override_names() -> dict[str, Path]:
+    """Every name an override may use -> the path of the field it sets: the full dotted path
+    (``terminations.max_tilt_rad``, ``rewards.posture.std_standing``), the same without its section
+    (``max_tilt_rad``, ``posture.std_standing``) where no other field shares it, and a reward term's name
+    for its weight (``alive`` = ``rewards.alive.weight``)."""
+    return _names()[0]
+
+
+def _path_of(name: str) -> Path:
+    names, ambiguous = _names()
+    if name in names:
+        return names[name]
+    if name in ambiguous:
+        raise ValueError(f"env config name {name!r} is ambiguous; write one of {ambiguous[name]}")
+    if name in ("stage", "preset"):
+        raise ValueError(f"{name!r} is not an override: pick it with make_config(stage, preset)")
+    raise ValueError(f"unknown env config field {name!r}")
+
+
+def with_overrides(cfg: EnvConfig, **overrides) -> EnvConfig:
+    """A copy of ``cfg`` with each override set by name (:func:`override_names`), its value checked
+    against the field's type. ValueError naming an unknown or ambiguous name or a value of the wrong type.
+    Names with dots go in as a dict: ``with_overrides(cfg, **{"posture.std_standing": 0.1})``."""
+    out = copy.deepcopy(cfg)
+    for name, value in overrides.items():
+        set_path(out, _path_of(name), value)
+    return out
 
 
 def make_config(stage: int = 1, preset: str = "paper", **overrides) -> EnvConfig:
-    """Stage defaults, then the ``preset`` (:data:`ENV_PRESETS`), then overrides by field name, searched in
-    EnvConfig and then in its sections.
+    """The env config of a run, resolved once: the ``preset``'s function (:data:`ENV_PRESETS`) for
+    ``stage``, then ``overrides`` (:func:`with_overrides`).
 
     ``make_config(2, pushes=False, episode_length_s=10.0, fixed_command=(1.0, 0.0, 0.0))``.
     Raises ValueError on an unknown stage, preset or field name.
@@ -245,18 +325,25 @@ def make_config(stage: int = 1, preset: str = "paper", **overrides) -> EnvConfig
         raise ValueError(f"unknown stage {stage!r}; choose 1 or 2")
     if preset not in ENV_PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(ENV_PRESETS)}")
-    cfg = EnvConfig(stage=stage, preset=preset)
-    if stage == 2:
-        r = cfg.randomization
-        r.obs_noise = r.map_drift = r.pushes = r.friction = r.torso_mass = True
-    sections = [getattr(cfg, f.name) for f in dataclasses.fields(cfg)
-                if dataclasses.is_dataclass(getattr(cfg, f.name))]
-    for name, value in {**ENV_PRESETS[preset], **overrides}.items():
-        for target in (cfg, *sections):
-            fields = {f.name for f in dataclasses.fields(target)}
-            if name in fields and not dataclasses.is_dataclass(getattr(target, name)):
-                setattr(target, name, value)
-                break
-        else:
-            raise ValueError(f"unknown env config field {name!r}")
-    return cfg
+    return with_overrides(ENV_PRESETS[preset](stage), **overrides)
+
+
+def with_stage(cfg: EnvConfig, stage: int) -> EnvConfig:
+    """``cfg`` as an env of ``stage`` (an evaluation of a stage-1 policy under stage-2 noise, say): a copy
+    with the stage (which also picks the curriculum layout) and the stage's five randomisation switches
+    (:func:`paper_config`); ``cfg`` itself, copied, where the stage is already its own."""
+    if stage not in (1, 2):
+        raise ValueError(f"unknown stage {stage!r}; choose 1 or 2")
+    out = copy.deepcopy(cfg)
+    if stage != cfg.stage:
+        out.stage = stage
+        r = out.randomization
+        r.obs_noise = r.map_drift = r.pushes = r.friction = r.torso_mass = stage == 2
+    return out
+
+
+def env_config_from_dict(data: dict) -> EnvConfig:
+    """The :class:`EnvConfig` that ``dataclasses.asdict`` wrote as ``data`` (a checkpoint's, a sidecar's),
+    rebuilt field by field; ValueError naming a field this code does not have or a value of the wrong
+    type."""
+    return from_dict(EnvConfig, data)
