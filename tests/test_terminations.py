@@ -114,3 +114,13 @@ def test_height_and_contact_falls_can_be_switched_off(z, overrides, falls):
     _squat(env, z)
     nxt = _step(env, td)
     assert nxt["fell"].all() == falls and nxt["terminated"].all() == falls and not nxt["nan_reset"].any()
+
+
+def test_the_table_declares_which_ends_are_falls_and_which_time_outs():
+    from glad_rl.envs.terminations import FALL, TERMINATIONS, TIME_OUT, Termination
+
+    kinds = {t.name: t.kind for t in TERMINATIONS}
+    assert kinds == {"tilt": FALL, "base_height": FALL, "fatal_contact": FALL, "time_limit": TIME_OUT,
+                     "off_terrain": TIME_OUT}
+    with pytest.raises(ValueError, match="'crash' has kind 'bad'"):
+        Termination("crash", TERMINATIONS[0].fn, "bad")

@@ -17,7 +17,7 @@ from torchrl.envs import EnvBase
 
 from glad_rl.envs.backends import check_backend_name, make_backend
 from glad_rl.envs.commands import VelocityCommand
-from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, EnvConfig, make_config
+from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, EnvConfig, make_config, with_overrides
 from glad_rl.envs.elevation_map import ElevationMap
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM, actor_proprio, gravity_in_base
 from glad_rl.envs.randomization import Randomizer
@@ -25,6 +25,7 @@ from glad_rl.envs.rewards import RewardFunction, RewardInputs, swing_peak_update
 from glad_rl.envs.robots import g1
 from glad_rl.envs.rotations import quat_rotate_inverse, yaw_from_quat
 from glad_rl.envs.scene import TerrainScene, make_scene
+from glad_rl.envs.terminations import TerminationInputs, episode_ends
 from glad_rl.envs.threads import single_threaded_torch
 
 __all__ = ["G1LocomotionEnv", "make_env"]
@@ -360,8 +361,8 @@ class G1LocomotionEnv(EnvBase):
     def _step_math(self, qpos: torch.Tensor, qvel: torch.Tensor, sens: torch.Tensor,
                    diverged: torch.Tensor | None, action: torch.Tensor, target: torch.Tensor,
                    draws: dict) -> dict:
-        """A step's tensor math after the physics: state, contacts, terminations, rewards, commands and
-        the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, the backend's
+        """A step's tensor math after the physics: state, contacts, the episode ends
+        (:data:`~glad_rl.envs.terminations.TERMINATIONS`), rewards, commands and the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, the backend's
         ``diverged`` (N,) flags and the step's ``draws`` (:meth:`_draws`).
 
         Envs whose state is non-finite or exploding (or ``diverged``) are terminated with ``nan_reset``
@@ -391,18 +392,14 @@ class G1LocomotionEnv(EnvBase):
         self.swing_peak, swing_peak = swing_peak_update(self.swing_peak, foot_height, contact, touchdown)
 
         base = s["base_pos_w"]
-        height = base[:, 2] - self.scene.sampler.sample(base[:, :2])
-        tilted = -s["gravity_b"][:, 2] < math.cos(tc.max_tilt_rad)
-        fell = (tilted | (height < tc.min_base_height) | (s["fatal_contact"] & tc.fatal_contacts)) & ~bad
-        off = torch.zeros_like(fell)
-        if self.scene.bounds is not None:
-            x0, x1, y0, y1 = self.scene.bounds
-            mg = tc.terrain_margin
-            bx, by = base[:, 0], base[:, 1]
-            off = (bx < x0 + mg) | (bx > x1 - mg) | (by < y0 + mg) | (by > y1 - mg)
-        terminated = fell | bad
         self.episode_step = self.episode_step + 1
-        truncated = ((self.episode_step >= self.max_episode_steps) | off) & ~terminated
+        fell, timed_out = episode_ends(TerminationInputs(
+            gravity_b=s["gravity_b"], base_height=base[:, 2] - self.scene.sampler.sample(base[:, :2]),
+            fatal_contact=s["fatal_contact"], base_xy_w=base[:, :2], episode_step=self.episode_step,
+            max_episode_steps=self.max_episode_steps, bounds=self.scene.bounds), tc)
+        fell = fell & ~bad
+        terminated = fell | bad
+        truncated = timed_out & ~terminated
 
         cmd = self.commands.command
         self.commanded_distance = self.commanded_distance + cmd[:, :2].norm(dim=-1) * self.dt
@@ -461,26 +458,37 @@ class G1LocomotionEnv(EnvBase):
         return out
 
 
-def make_env(backend: str = "cpu", num_envs: int = 4, stage: int = 1, terrain=None, device: str = "cpu",
-             seed: int = 0, **config_overrides) -> G1LocomotionEnv:
+def make_env(backend: str = "cpu", num_envs: int = 4, stage: int | None = None, terrain=None,
+             device: str = "cpu", seed: int = 0, config: EnvConfig | None = None,
+             **config_overrides) -> G1LocomotionEnv:
     """Build the env: terrain scene -> MuJoCo model -> backend -> :class:`G1LocomotionEnv`.
 
     Args:
         backend: ``"cpu"`` (MuJoCo C + rollout threads) or ``"warp"`` (MuJoCo-Warp).
         num_envs: parallel robots (>= 1).
         stage: 1 (perfect perception) or 2 (noise and randomisation on); selects the training layout.
+            None: 1, or ``config``'s stage.
         terrain: None = the stage's curriculum ``TerrainLayout``; ``"flat"``; a test-course name
             ``"a".."d"`` (eval mode: robots over ``course_instances`` instances facing +x, fixed command
             ``(COURSE_VX[name], 0, 0)`` unless ``fixed_command`` is given); or a ``HeightGrid``.
         device: torch device of the state and every tensor the env returns.
         seed: seeds the layout / courses' generation and the env's generator.
-        **config_overrides: any field of :class:`~glad_rl.envs.config.EnvConfig` or its sections by name,
-            e.g. ``episode_length_s=10``, ``pushes=False``, ``fixed_command=(0.5, 0, 0)``.
+        config: a resolved :class:`~glad_rl.envs.config.EnvConfig` (a run's, a checkpoint's); None:
+            ``make_config(stage, preset, ...)`` from ``preset`` and the overrides.
+        **config_overrides: ``preset`` (without ``config``) and any env config field by name
+            (:func:`~glad_rl.envs.config.with_overrides`), e.g. ``episode_length_s=10``, ``pushes=False``,
+            ``fixed_command=(0.5, 0, 0)``; applied to a copy of ``config`` when given.
     """
     check_backend_name(backend)  # before the (slow) scene build
     if not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs must be an int >= 1, got {num_envs!r}")
-    cfg = make_config(stage, **config_overrides)
+    if config is None:
+        cfg = make_config(1 if stage is None else stage, **config_overrides)
+    elif stage is not None and stage != config.stage:
+        raise ValueError(f"stage {stage} is not the config's stage {config.stage}; pass one of them "
+                         "(glad_rl.envs.config.with_stage makes a config of another stage)")
+    else:
+        cfg = with_overrides(config, **config_overrides)
     if isinstance(terrain, str) and terrain in COURSE_NAMES and cfg.commands.fixed_command is None:
         cfg.commands.fixed_command = (COURSE_VX[terrain], 0.0, 0.0)
     dev = torch.device(device)

@@ -22,7 +22,7 @@ import torch
 from glad_rl.envs.locomotion import make_env
 
 
-def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int = 1, steps: int = 100,
+def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int | None = None, steps: int = 100,
                    seed: int = 0, action_std: float = 0.3, every: int = 2, width: int = 640,
                    height: int = 480, policy: Callable | None = None, device: str = "cpu",
                    **env_overrides) -> list[Path]:
@@ -30,6 +30,8 @@ def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int
 
     Actions come from ``policy`` (a TensorDict module writing ``"action"``, e.g.
     ``glad_rl.training.trained_policy.load_policy(ckpt)``) when given, else from N(0, action_std).
+    ``stage`` and ``env_overrides`` (``config=`` a checkpoint's env config, ``preset=``, fields) go to
+    :func:`~glad_rl.envs.locomotion.make_env`.
     """
     if steps < 1 or every < 1:
         raise ValueError(f"steps and every must be >= 1, got {steps}, {every}")
