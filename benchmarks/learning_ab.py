@@ -23,6 +23,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from glad_rl.envs.config import make_config  # noqa: E402
 from glad_rl.training import PPOConfig, build_trainer, small_demo_config  # noqa: E402
 
 CURVES = ("reward_per_step", "episode_length", "lin_vel_error")
@@ -32,7 +33,7 @@ def run(seed: int, knob: str, on: bool, args: argparse.Namespace) -> dict[str, l
     with tempfile.TemporaryDirectory() as tmp:
         cfg = small_demo_config(num_envs=args.num_envs, iterations=args.iterations, seed=seed, out=tmp,
                                 checkpoint_every=10**9, backend=args.backend, device=args.device,
-                                env_overrides={"preset": args.preset},
+                                env=make_config(1, args.preset),
                                 ppo=dataclasses.replace(PPOConfig(), **{knob: on}))
         trainer = build_trainer(cfg, logger=None)
         trainer.logger = None

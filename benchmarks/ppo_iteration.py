@@ -48,6 +48,7 @@ from pathlib import Path
 import torch
 from torchrl.envs import EnvBase
 
+from glad_rl.envs.config import make_config
 from glad_rl.modules import ENCODERS
 from glad_rl.training import PPOConfig, TrainConfig, build_trainer
 from glad_rl.training.build import make_training_env
@@ -55,16 +56,14 @@ from glad_rl.training.build import make_training_env
 
 def bench_encoder(encoder: str, args: argparse.Namespace) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
-        overrides = {"check_action": args.check_action, **dict(args.env_override)}
-        if args.preset:
-            overrides["preset"] = args.preset
+        env_cfg = make_config(args.stage, args.preset or "paper", **dict(args.env_override))
         cfg = TrainConfig(encoder=encoder, backend=args.backend, device=args.device, num_envs=args.num_envs,
-                          stage=args.stage, terrain=args.terrain, iterations=args.repeats + 1, seed=42,
-                          out=tmp, env_overrides=overrides,
+                          terrain=args.terrain, iterations=args.repeats + 1, seed=42, out=tmp, env=env_cfg,
                           ppo=PPOConfig(steps_per_env=args.steps_per_env, collector=args.collector,
                                         amp=args.amp, compile=args.compile))
         t0 = time.perf_counter()
         env = make_training_env(cfg)
+        getattr(env, "base_env", env).cfg.check_action = args.check_action  # the training env's: off
         if args.generic_reset:  # torchrl's own step_and_maybe_reset (host reads of the done flags)
             env.step_and_maybe_reset = functools.partial(EnvBase.step_and_maybe_reset, env)
         if args.branch_free_reset:  # the GPU's reset mode (the default off the CPU)

@@ -40,13 +40,20 @@ def mean(values: list[float]) -> float:
 
 
 #: Trains one run in a subprocess whose ``glad_rl`` is the tree's: the recipe's no-flag demo config (flat
-#: ground) with the run's num_envs, iterations, seed and env overrides.
+#: ground) with the run's num_envs, iterations, seed and env overrides (as a typed env config where the
+#: tree's TrainConfig has one, as its env_overrides dict before that).
 _DRIVER = """
-import json, sys
-from glad_rl.training import build_trainer, small_demo_config
+import dataclasses, json, sys
+from glad_rl.training import TrainConfig, build_trainer, small_demo_config
 a = json.loads(sys.argv[1])
+overrides = dict(a["env_overrides"])
+if "env" in {f.name for f in dataclasses.fields(TrainConfig)}:
+    from glad_rl.envs.config import make_config
+    env = {"env": make_config(1, overrides.pop("preset", "paper"), **overrides)}
+else:
+    env = {"env_overrides": overrides}
 cfg = small_demo_config(num_envs=a["num_envs"], iterations=a["iterations"], seed=a["seed"], out=a["out"],
-                        checkpoint_every=10**6, env_overrides=a["env_overrides"])
+                        checkpoint_every=10**6, **env)
 build_trainer(cfg).train(progress=False)
 """
 

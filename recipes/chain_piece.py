@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
         "last": {k: last_finite(rows, k) for k in ("lin_vel_error", "episode_length", "fall_rate")},
     })
     meta.update(encoder=state["encoder"], stage=state["stage"], num_envs=cfg["num_envs"],
-                env_overrides=cfg["env_overrides"], iterations=end,
+                env_config=state["env_config"], iterations=end,
                 env_steps=sum(piece["env_steps"] for piece in meta["pieces"]))
     shutil.copyfile(ckpt, args.wip / f"{args.name}.pt")
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")

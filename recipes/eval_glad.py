@@ -5,7 +5,8 @@ instances and ``--robots`` robots in parallel, all starting facing +x with a fix
 (1.0 m/s on a/b, 0.8 m/s on c/d, no lateral or yaw command); success = crossing the finish line,
 10 m past the start line, without a fall or non-foot contact within the time limit (default 2 x the
 course time at the commanded speed: 20 s on a/b, 25 s on c/d). GLAD-family checkpoints are run at
-every K of ``--k`` (changed at inference only, as in Table II).
+every K of ``--k`` (changed at inference only, as in Table II). The env is the one the checkpoints were
+trained in (they must share it), with the randomisation of ``--env-stage``.
 
     python recipes/eval_glad.py --checkpoint runs/glad/checkpoints/last.pt --out runs/eval      # paper scale
     python recipes/eval_glad.py --checkpoint CKPT --robots 4 --instances 2 --seeds 1 --courses a \\
@@ -21,9 +22,9 @@ import argparse
 import sys
 
 from glad_rl.cli import DefaultsHelpFormatter, quiet_warp
-from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
+from glad_rl.envs.config import COURSE_NAMES, COURSE_VX, with_stage
 from glad_rl.eval.courses import EvalConfig, default_time_limit, evaluate
-from glad_rl.eval.eval_policies import load_eval_policies
+from glad_rl.eval.eval_policies import load_eval_policies, shared_env_config
 from glad_rl.eval.tables import write_tables
 from glad_rl.training.checkpoint import load_checkpoint
 
@@ -81,13 +82,14 @@ def main(argv: list[str] | None = None) -> dict:
                      attention_metrics=not args.no_attention)
     cfg.validate()
     policies = load_eval_policies(args.checkpoint, device=args.device, ks=args.k, labels=args.label)
+    env_cfg = with_stage(shared_env_config(args.checkpoint), args.env_stage)
 
     from glad_rl.envs import make_env  # the env stack is heavy: import once the arguments are valid
 
     def course_env(course: str, seed: int):
         limit = cfg.time_limit_s or default_time_limit(course)
-        return make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage, terrain=course,
-                        device=args.device, seed=seed, course_seed=seed, course_instances=args.instances,
+        return make_env(backend=args.backend, num_envs=args.robots, terrain=course, device=args.device,
+                        seed=seed, config=env_cfg, course_seed=seed, course_instances=args.instances,
                         episode_length_s=limit + 1.0)  # the env commands COURSE_VX[course] forward
 
     runs = evaluate(policies, course_env, cfg)

@@ -6,7 +6,7 @@ foot air time and stance slip at fixed forward commands (``glad_rl.eval.walk``).
         --out runs/walk_l3
 
 Defaults: 64 robots per command, vx in {0.5, 1.0, 1.5} m/s, 10 s each, measured after a 2 s settle,
-stage-1 env (no noise or pushes), the checkpoint's own env settings otherwise. Writes ``walk.json`` and
+stage-1 env (no noise or pushes), the env config the checkpoint holds otherwise. Writes ``walk.json`` and
 ``walk.md`` under ``--out`` and prints the table.
 """
 
@@ -44,9 +44,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     from glad_rl.envs import make_env
+    from glad_rl.envs.config import with_stage
     from glad_rl.eval.walk import WalkCheckConfig, walk_check, walk_markdown, write_walk_results
     from glad_rl.training.checkpoint import load_checkpoint
-    from glad_rl.training.trained_policy import load_policy
+    from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
 
     cfg = WalkCheckConfig(commands=args.commands, num_robots=args.robots, duration_s=args.duration,
                           settle_s=args.settle, terrain=args.terrain, level=args.level, seed=args.seed)
@@ -56,14 +57,14 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    overrides = dict(state["config"].get("env_overrides", {}))
+    env_cfg = with_stage(checkpoint_env_config(state), args.env_stage)
     policy = load_policy(args.checkpoint, device=args.device)
 
     def build(vx: float):
-        kwargs = {**overrides, "fixed_command": (vx, 0.0, 0.0), "episode_length_s": args.duration + 1}
-        env = make_env(backend=args.backend, num_envs=args.robots, stage=args.env_stage,
+        env = make_env(backend=args.backend, num_envs=args.robots,
                        terrain=None if args.terrain == "layout" else "flat", device=args.device,
-                       seed=args.seed, **kwargs)
+                       seed=args.seed, config=env_cfg, fixed_command=(vx, 0.0, 0.0),
+                       episode_length_s=args.duration + 1)
         # walk_check puts the robots on --level through the env's terrain_level reset input
         if args.terrain == "layout" and args.level >= env.scene.num_levels:
             raise SystemExit(f"error: --level {args.level} is outside 0..{env.scene.num_levels - 1}")

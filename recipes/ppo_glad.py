@@ -146,8 +146,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help=f"curriculum (the stage's ten-level layout), flat, or test course a-d "
                         f"{_defaults('terrain')}")
     p.add_argument("--preset", choices=sorted(ENV_PRESETS),
-                   help="named set of reward / command / layout choices (glad_rl.envs.config.ENV_PRESETS): "
-                        "paper (legged_gym terms) or walk (mjlab's G1 velocity task) (default paper)")
+                   help="the env config's preset (glad_rl.envs.config.ENV_PRESETS): paper (legged_gym "
+                        "terms), walk (mjlab's G1 velocity task) or stand (walk, every command zero) "
+                        "(default paper)")
     p.add_argument("--iterations", type=int,
                    help=f"total PPO iterations of the run {_defaults('iterations')}")
     p.add_argument("--seed", type=int, help=f"seed of everything random {_defaults('seed')}")
@@ -195,7 +196,9 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     would be ignored (``--init-from`` or ``--paper-scale`` with ``--resume``, a resume with no iteration
     left to train).
     """
+    from glad_rl.envs.config import make_config, with_overrides
     from glad_rl.training.checkpoint import load_checkpoint
+    from glad_rl.training.trained_policy import checkpoint_train_config
 
     launch_flags = ("paper_scale", "no_progress", "distributed")
     given = {k: v for k, v in vars(args).items() if v is not None and k not in launch_flags}
@@ -214,8 +217,8 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
             state = load_checkpoint(args.resume, encoder=args.encoder)
         except (FileNotFoundError, ValueError) as err:
             raise ValueError(f"--resume: {err}") from None
-        cfg = TrainConfig.from_dict(state["config"])
-        saved_preset = cfg.env_overrides.get("preset", "paper")
+        cfg = checkpoint_train_config(state)
+        saved_preset = cfg.env.preset
         if preset is not None and preset != saved_preset:
             raise ValueError(f"--preset {preset} conflicts with the resumed run's {saved_preset!r}")
         for k, v in {**given, **ppo_given}.items():
@@ -234,16 +237,14 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
             raise ValueError(f"--resume {args.resume} is at iteration {done}, so {told} leaves nothing to "
                              f"train; pass --iterations N with N > {done}")
         cfg.resume, cfg.init_from = args.resume, None
-        cfg.env_overrides = {**cfg.env_overrides, **env_given}
+        cfg.env = with_overrides(cfg.env, **env_given)
         return cfg, False
     demo = not args.paper_scale
     cfg = small_demo_config() if demo else TrainConfig()
+    cfg.env = make_config(given.pop("stage", cfg.stage), preset or cfg.env.preset, **env_given)
     for k, v in given.items():
         setattr(cfg, k, v)
     cfg.ppo = dataclasses.replace(cfg.ppo, **ppo_given)
-    if preset is not None:
-        env_given["preset"] = preset
-    cfg.env_overrides = {**cfg.env_overrides, **env_given}
     return cfg, demo
 
 

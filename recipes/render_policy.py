@@ -5,8 +5,8 @@
     MUJOCO_GL=osmesa python recipes/render_policy.py --checkpoint checkpoints/glad_s1_flat.pt \
         --command 1.0 --steps 200 --every 2 --width 320 --height 240 --out /tmp/r --video docs/img/walk.gif
 
-Runs one robot on the CPU backend with the policy's mean action (deterministic), with the checkpoint's
-env settings (preset and overrides), and writes ``frame_XXXXX.png`` and ``strip.png`` (``--strip`` frames
+Runs one robot on the CPU backend with the policy's mean action (deterministic), in the env config the
+checkpoint holds, and writes ``frame_XXXXX.png`` and ``strip.png`` (``--strip`` frames
 side by side) to ``--out``. ``--video`` also writes the frames as a video at the rollout's real speed
 (``.mp4`` through imageio's ffmpeg wheel, ``.gif`` through Pillow; ``pip install -e ".[render]"``).
 ``--command VX`` holds a fixed forward command of VX m/s (no heading controller); without it the
@@ -26,9 +26,9 @@ import matplotlib.image  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
+from glad_rl.envs.config import with_stage  # noqa: E402
 from glad_rl.envs.render import render_rollout  # noqa: E402
-from glad_rl.training.checkpoint import load_checkpoint  # noqa: E402
-from glad_rl.training.trained_policy import load_policy  # noqa: E402
+from glad_rl.training.trained_policy import checkpoint_env_config, load_policy  # noqa: E402
 
 
 def write_video(frames: list[Path], path: Path, fps: float) -> None:
@@ -62,7 +62,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--checkpoint", required=True)
     p.add_argument("--terrain", default="flat", help="'flat', 'a'..'d', or 'layout' (the stage's curriculum)")
-    p.add_argument("--stage", type=int, default=1)
+    p.add_argument("--stage", type=int, default=None, choices=(1, 2),
+                   help="env randomisation of this training stage (default: the checkpoint's)")
     p.add_argument("--steps", type=int, default=150)
     p.add_argument("--every", type=int, default=3, help="write every n-th policy step")
     p.add_argument("--strip", type=int, default=8, help="frames in strip.png")
@@ -77,13 +78,16 @@ def main(argv: list[str] | None = None) -> None:
         p.error(f"--video must end in .mp4 or .gif, got {a.video}")
     if "MUJOCO_GL" not in os.environ:
         raise SystemExit("set MUJOCO_GL (egl or osmesa on a headless machine), e.g. MUJOCO_GL=egl python ...")
-    overrides = dict(load_checkpoint(a.checkpoint)["config"].get("env_overrides", {}))
+    cfg = checkpoint_env_config(a.checkpoint)
+    cfg = with_stage(cfg, cfg.stage if a.stage is None else a.stage)
+    overrides = {}
     if a.command is not None:
         overrides["fixed_command"] = (a.command, 0.0, 0.0)
     policy = load_policy(a.checkpoint)
     with set_exploration_type(ExplorationType.DETERMINISTIC):
-        frames = render_rollout(a.out, None if a.terrain == "layout" else a.terrain, a.stage, a.steps, a.seed,
-                                every=a.every, width=a.width, height=a.height, policy=policy, **overrides)
+        frames = render_rollout(a.out, None if a.terrain == "layout" else a.terrain, None, a.steps, a.seed,
+                                every=a.every, width=a.width, height=a.height, policy=policy, config=cfg,
+                                **overrides)
     dt_s = a.every * 0.02
     write_strip(frames, a.out / "strip.png", a.strip, dt_s=dt_s)
     if a.video is not None:

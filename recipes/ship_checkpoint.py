@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],
         "iterations": iterations,
         "env_steps": iterations * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
-        "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_overrides": cfg["env_overrides"],
+        "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_config": state["env_config"],
         "seed": cfg["seed"], "train_wall_time_s": logged_sum(run, "iteration_time_s") if run else None,
         "card": args.card, "shipped": time.strftime("%Y-%m-%d"), "note": args.note,
         "walk_check": json.loads(Path(args.walk).read_text()) if args.walk else None,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from glad_rl.envs.config import make_config
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
 from glad_rl.modules import MapGeometry, TerrainEncoder
 from glad_rl.training import build_trainer, load_policy, small_demo_config
@@ -15,7 +16,7 @@ COARSE = {"length_points": 17, "width_points": 11, "resolution": 0.1, "x_offset"
 
 
 def test_the_trainer_builds_the_encoder_for_the_envs_map_and_a_checkpoint_rebuilds_it(tmp_path):
-    cfg = small_demo_config(num_envs=1, iterations=1, out=str(tmp_path / "run"), env_overrides=dict(COARSE))
+    cfg = small_demo_config(num_envs=1, iterations=1, out=str(tmp_path / "run"), env=make_config(1, **COARSE))
     trainer = build_trainer(cfg)
     coarse = MapGeometry((17, 11), 0.1, (0.4, 0.0))
     assert MapGeometry.of(trainer.env.cfg.map) == coarse

@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
+from glad_rl.envs.config import MapConfig, make_config
+from glad_rl.envs.rewards import FootClearance
 from glad_rl.training import (
     PPOConfig,
     build_trainer,
+    checkpoint_env_config,
     load_checkpoint,
     load_policy,
     save_checkpoint,
@@ -39,7 +44,8 @@ def test_checkpoint_loads_with_weights_only(trained):
     assert state["config"]["ppo"]["steps_per_env"] == 4
     for key in ("actor", "critic", "actor_norm", "critic_norm", "optimizer", "rank_states"):
         assert state[key], key
-    assert state["version"] == 2 and state["world_size"] == 1
+    assert state["version"] == 3 and state["world_size"] == 1
+    assert state["env_config"]["preset"] == "paper" and "env" not in state["config"]
     (rank,) = state["rank_states"]
     assert set(rank["rng"]) == {"torch", "minibatch"}
     (env,) = rank["env"]  # flat ground: the base env alone, no curriculum transform
@@ -136,7 +142,7 @@ def test_recipe_resume_takes_the_checkpoint_config(trained, load_script):
     assert cfg.num_envs == 2 and cfg.ppo.steps_per_env == 4 and cfg.terrain == "flat"
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7",
                                                         "--compile-math"]))
-    assert cfg.env_overrides["compile_math"] is True  # a speed knob: may change on resume
+    assert cfg.env.compile_math is True  # a speed knob: may change on resume
     with pytest.raises(ValueError, match="--num-envs 8 conflicts"):
         recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--num-envs", "8"]))
     with pytest.raises(ValueError, match="'ame'"):
@@ -214,7 +220,7 @@ LAYOUT = dict(layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=
 
 def curriculum_cfg(out, iterations=1):
     return small_demo_config(num_envs=2, iterations=iterations, checkpoint_every=1, out=str(out),
-                             terrain=None, exact_resume=True, env_overrides=LAYOUT,
+                             terrain=None, exact_resume=True, env=make_config(1, **LAYOUT),
                              ppo=PPOConfig(steps_per_env=4, epochs=1, minibatches=2))
 
 
@@ -232,9 +238,11 @@ def v1_checkpoint(trainer) -> dict:
     extra = {f"{prefix}.{k}": v for prefix, module in (("actor", trainer.actor), ("critic", trainer.critic))
              for k, v in module.state_dict().items() if k.endswith("_extra_state")}
     opt = trainer.optimizer.state_dict()
+    config = {k: v for k, v in trainer.cfg.to_dict().items() if k != "env"}
+    config.update(stage=trainer.cfg.stage, env_overrides=dict(LAYOUT))  # version 1 held no env
     return {"format": "glad_rl.ppo_checkpoint", "version": 1, "encoder": trainer.cfg.encoder,
             "stage": trainer.cfg.stage, "iteration": trainer.iteration,
-            "action_dim": int(env.action_spec.shape[-1]), "config": trainer.cfg.to_dict(),
+            "action_dim": int(env.action_spec.shape[-1]), "config": config,
             "actor": cpu(trainer.actor.state_dict()), "critic": cpu(trainer.critic.state_dict()),
             "actor_norm": cpu(trainer.actor_norm.state_dict()),
             "critic_norm": cpu(trainer.critic_norm.state_dict()),
@@ -260,9 +268,9 @@ def assert_equal_trees(a, b, where="") -> None:
 
 
 @pytest.mark.slow
-def test_version_1_checkpoints_resume_like_version_2(tmp_path, one_torch_thread):
+def test_version_1_checkpoints_resume_like_version_3(tmp_path, one_torch_thread):
     """A checkpoint in the version-1 layout (also the pre-data-parallel one: no rank_states, every CUDA
-    device's RNG state) resumes into exactly the state its version-2 twin resumes into."""
+    device's RNG state) resumes into exactly the state its version-3 twin resumes into."""
 
     first = build_trainer(curriculum_cfg(tmp_path / "run"))
     old = {}
@@ -271,29 +279,30 @@ def test_version_1_checkpoints_resume_like_version_2(tmp_path, one_torch_thread)
     oldest = {k: v for k, v in old.items() if k not in ("rank_states", "world_size")}
     oldest["rng"] = {**old["rng"], "torch_cuda": [torch.zeros(16, dtype=torch.uint8)]}
     torch.save(oldest, tmp_path / "v1_one_process.pt")
-    v2 = tmp_path / "run" / "checkpoints" / "iter_000001.pt"
-    assert torch.load(v2, weights_only=True)["version"] == 2
+    v3 = tmp_path / "run" / "checkpoints" / "iter_000001.pt"
+    assert torch.load(v3, weights_only=True)["version"] == 3
 
     resumed, logs = {}, {}
-    files = {"v2": v2, "v1": tmp_path / "v1.pt", "v1_one_process": tmp_path / "v1_one_process.pt"}
+    files = {"v3": v3, "v1": tmp_path / "v1.pt", "v1_one_process": tmp_path / "v1_one_process.pt"}
     for name, path in files.items():
         trainer = build_trainer(curriculum_cfg(tmp_path / name, iterations=2))
         trainer.resume(str(path))
         resumed[name] = {k: v for k, v in trainer.state_dict().items() if k != "config"}
         trainer.train(progress=False, on_iteration=lambda i, m, n=name: logs.setdefault(
             n, [m[k] for k in ("reward_per_step", "kl", "loss_critic", "terrain_level")]))
-    assert resumed["v2"]["iteration"] == 1
+    assert resumed["v3"]["iteration"] == 1
     for name in ("v1", "v1_one_process"):
-        assert_equal_trees(resumed[name], resumed["v2"], name)
-        assert logs[name] == logs["v2"], name
+        assert_equal_trees(resumed[name], resumed["v3"], name)
+        assert logs[name] == logs["v3"], name
     state = load_checkpoint(tmp_path / "v1.pt")
-    assert state["version"] == 2 and "rng" not in state and "curriculum_levels" not in state
+    assert state["version"] == 3 and "rng" not in state and "curriculum_levels" not in state
+    assert checkpoint_env_config(state) == make_config(1, **LAYOUT)
 
 
 def test_unknown_versions_and_incomplete_version_1_files_are_refused(tmp_path):
     future = tmp_path / "future.pt"
-    torch.save({"format": "glad_rl.ppo_checkpoint", "version": 3}, future)
-    with pytest.raises(ValueError, match="has checkpoint version 3, this code reads version 1 and 2"):
+    torch.save({"format": "glad_rl.ppo_checkpoint", "version": 4}, future)
+    with pytest.raises(ValueError, match="has checkpoint version 4, this code reads version 1, 2 and 3"):
         load_checkpoint(future)
     old = tmp_path / "old.pt"
     torch.save({"format": "glad_rl.ppo_checkpoint", "version": 1, "encoder": "glad"}, old)
@@ -341,3 +350,45 @@ def test_trainer_state_dict_round_trips_in_memory(trained, tmp_path, one_torch_t
         other.load_state_dict(state, mode="warm")
     with pytest.raises(ValueError, match="holds a 'ame' policy, this trainer's encoder is 'glad'"):
         other.load_state_dict({**state, "encoder": "ame"})
+
+
+# ------------------------------------------------------------------------ the env a checkpoint holds
+def _change_default(monkeypatch, cls, name: str, value) -> None:
+    """Give the dataclass ``cls``'s field ``name`` another default, as an edit of the code would."""
+    names = [f.name for f in dataclasses.fields(cls) if f.init]
+    defaults = list(cls.__init__.__defaults__)
+    defaults[names.index(name) - (len(names) - len(defaults))] = value
+    monkeypatch.setattr(cls.__init__, "__defaults__", tuple(defaults))
+
+
+def test_a_checkpoint_keeps_its_env_when_the_defaults_change(tmp_path, monkeypatch, one_torch_thread):
+    cfg = small_demo_config(num_envs=1, out=str(tmp_path / "walk"), env=make_config(1, "walk"))
+    trainer = build_trainer(cfg)
+    trainer.env.close()
+    path = trainer.save()
+    _change_default(monkeypatch, FootClearance, "target_height", 0.2)
+    _change_default(monkeypatch, MapConfig, "resolution", 0.1)
+    today = make_config(1, "walk")
+    assert today.rewards.foot_clearance.target_height == 0.2 and today.map.resolution == 0.1  # it bites
+    saved = checkpoint_env_config(path)
+    assert saved == cfg.env and saved.map.resolution == 0.05
+    assert saved.rewards.foot_clearance.target_height == 0.1
+    assert checkpoint_env_config(load_checkpoint(path)) == saved
+    load_policy(path)
+
+
+def test_a_version_2_checkpoint_is_re_derived_with_a_note(trained, tmp_path, capsys):
+    _, path = trained
+    state = load_checkpoint(path)
+    config = {**state["config"], "stage": 1,
+              "env_overrides": {"preset": "walk", "foot_height_target": 0.12, "alive": 0.5}}
+    old = {**{k: v for k, v in state.items() if k not in ("format", "env_config")}, "version": 2,
+           "config": config}
+    torch.save({"format": "glad_rl.ppo_checkpoint", **old}, tmp_path / "v2.pt")
+    env = checkpoint_env_config(tmp_path / "v2.pt")
+    assert env == make_config(1, "walk", alive=0.5, **{"foot_clearance.target_height": 0.12,
+                                                         "foot_swing_height.target_height": 0.12})
+    note = capsys.readouterr().err
+    assert note.count("\n") == 1 and "version-2 checkpoint without its env config: re-derived" in note
+    load_policy(tmp_path / "v2.pt")
+    assert capsys.readouterr().err == ""  # noted once per file

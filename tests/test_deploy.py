@@ -13,10 +13,18 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.deploy import PolicyRunner, RobotState, export_policy, load_sidecar, make_session, onnx_actions
 from glad_rl.envs import make_env
+from glad_rl.envs.config import env_config_from_dict
 from glad_rl.envs.robots import g1
 from glad_rl.envs.terrain import HeightGrid, terrain_type
 from glad_rl.modules import ENCODERS, fill_map_holes, inject_map_holes
-from glad_rl.training import PPOConfig, build_trainer, load_policy, save_checkpoint, small_demo_config
+from glad_rl.training import (
+    PPOConfig,
+    build_trainer,
+    checkpoint_env_config,
+    load_policy,
+    save_checkpoint,
+    small_demo_config,
+)
 
 TOL = 1e-4  # the issue's bound on |ONNX - PyTorch|
 CLIP = 3.0  # the env's default action_clip
@@ -107,6 +115,8 @@ def test_sidecar_describes_the_robot_and_the_inputs(exported):
     _, result = exported("glad")
     meta = load_sidecar(result.sidecar_path)
     assert meta == json.loads(json.dumps(result.metadata))
+    ckpt, _ = exported("glad")
+    assert env_config_from_dict(meta["env_config"]) == checkpoint_env_config(ckpt)
     model = g1.build_model()
     kp, kd = g1.pd_gains(model)
     assert meta["joint_names"] == list(g1.JOINT_NAMES)
@@ -240,17 +250,21 @@ def test_rehearsal_drives_a_plain_mujoco_g1_until_it_falls(exported):
     assert r.distance_x == pytest.approx(r.base_xy[-1, 0] - r.base_xy[0, 0])
 
 
-def test_rehearsal_falls_by_the_envs_thresholds(exported, monkeypatch):
-    """The rehearsal's fall thresholds are the env's (TerminationConfig), not copies of them: raise the
-    env's minimum pelvis height above the spawn height and the very first control period is a fall;
-    thresholds given by the caller still win."""
-    from glad_rl.deploy import rehearsal
-    from glad_rl.envs.config import TerminationConfig
+def test_rehearsal_falls_by_the_thresholds_of_the_env_the_policy_was_trained_in(exported, tmp_path):
+    """The rehearsal's fall thresholds are those of the sidecar's env config (the checkpoint's), not
+    copies of them: raise its minimum pelvis height above the spawn height and the very first control
+    period is a fall; thresholds given by the caller still win."""
+    import shutil
+
+    from glad_rl.deploy.rehearsal import rehearse
 
     _, result = exported("glad")
-    assert TerminationConfig().min_base_height < g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE
-    monkeypatch.setattr(rehearsal, "TerminationConfig", lambda: TerminationConfig(min_base_height=1.0))
-    r = rehearsal.rehearse(result.onnx_path, seconds=0.2)
+    meta = json.loads(result.sidecar_path.read_text())
+    assert meta["env_config"]["terminations"]["min_base_height"] < g1.STAND_BASE_HEIGHT + g1.SPAWN_CLEARANCE
+    meta["env_config"]["terminations"]["min_base_height"] = 1.0
+    onnx = shutil.copy(result.onnx_path, tmp_path / "high.onnx")
+    (tmp_path / "high.json").write_text(json.dumps(meta))
+    r = rehearse(onnx, seconds=0.2)
     assert r.fell and r.time_s == pytest.approx(0.02)
-    r = rehearsal.rehearse(result.onnx_path, seconds=0.1, min_height=0.0, max_tilt=math.pi)
+    r = rehearse(onnx, seconds=0.1, min_height=0.0, max_tilt=math.pi)
     assert not r.fell and r.time_s == pytest.approx(0.1)

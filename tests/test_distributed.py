@@ -20,7 +20,7 @@ import torch.multiprocessing as mp
 from tensordict import TensorDict
 from torch import nn
 
-from glad_rl.envs.config import MapConfig
+from glad_rl.envs.config import MapConfig, make_config
 from glad_rl.envs.curriculum import TerrainCurriculum
 from glad_rl.modules import update_batchnorm_stats
 from glad_rl.modules.feature_cnn import FeatureCNN
@@ -61,7 +61,7 @@ def spawn(worker, *args) -> None:
 
 
 def tiny_cfg(out, **kw):
-    base = dict(num_envs=2, iterations=2, checkpoint_every=2, env_overrides={"nthread": 1},
+    base = dict(num_envs=2, iterations=2, checkpoint_every=2, env=make_config(1, nthread=1),
                 ppo=PPOConfig(steps_per_env=4, epochs=2, minibatches=2))
     return small_demo_config(out=str(out), **{**base, **kw})
 

@@ -135,10 +135,10 @@ def test_bad_config_raises_naming_the_field(bad, match):
 
 def test_recipe_on_a_trained_checkpoint(tmp_path, load_script):
     """The recipe end to end on a 1-iteration checkpoint (its numbers mean nothing; the files must exist)."""
+    from glad_rl.envs.config import make_config
     from glad_rl.training import build_trainer, small_demo_config
 
-    cfg = small_demo_config(num_envs=2, iterations=1, out=str(tmp_path / "run"),
-                            env_overrides={"preset": "walk"})
+    cfg = small_demo_config(num_envs=2, iterations=1, out=str(tmp_path / "run"), env=make_config(1, "walk"))
     trainer = build_trainer(cfg)
     trainer.train(progress=False)
     recipe = load_script("recipes/eval_walk.py")

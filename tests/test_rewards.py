@@ -25,7 +25,8 @@ def test_every_field_is_a_term_owning_its_parameters_and_only_nonzero_weights_ar
     cfg = make_config(1, alive=0.0, posture=1.0)
     assert "alive" not in cfg.rewards.weights() and cfg.rewards.weights()["posture"] == 1.0
     walk = make_config(1, "walk", **{"foot_clearance.target_height": 0.2})
-    assert walk.rewards.foot_clearance.target_height == 0.2 and walk.rewards.foot_swing_height.target_height == 0.1
+    assert walk.rewards.foot_clearance.target_height == 0.2
+    assert walk.rewards.foot_swing_height.target_height == 0.1
 
 
 def _inputs(n=4, **kw):

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from glad_rl.envs.config import RewardConfig
+from glad_rl.envs.config import RewardConfig, make_config
 from glad_rl.modules import ENCODERS
 from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, small_demo_config
 
@@ -101,7 +101,8 @@ def test_resume_reproduces_uninterrupted_run(tmp_path):
 def test_stage_two_starts_from_stage_one_checkpoint(tmp_path):
     stage1 = build_trainer(tiny_cfg(tmp_path / "s1", iterations=1, checkpoint_every=1))
     stage1.train(progress=False)
-    stage2 = build_trainer(tiny_cfg(tmp_path / "s2", iterations=1, checkpoint_every=1, stage=2, terrain=None))
+    stage2 = build_trainer(tiny_cfg(tmp_path / "s2", iterations=1, checkpoint_every=1, env=make_config(2),
+                                    terrain=None))
     stage2.init_from(str(tmp_path / "s1" / "checkpoints" / "last.pt"))
     for name in ("actor", "critic", "actor_norm"):
         assert_same_state(getattr(stage1, name), getattr(stage2, name), name)
@@ -288,7 +289,7 @@ def test_return_improves_on_flat_ground(tmp_path):
     """
     others = {k: 0.0 for k in RewardConfig().weights() if k != "action_rate"}
     cfg = small_demo_config(num_envs=8, iterations=25, checkpoint_every=100, out=str(tmp_path),
-                            env_overrides={**others, "episode_length_s": 0.8},
+                            env=make_config(1, **others, episode_length_s=0.8),
                             ppo=PPOConfig(steps_per_env=24, minibatches=2, gamma=0.0, lmbda=0.0, lr=1e-3,
                                           adaptive_lr=False, entropy_coeff=0.0))
     trainer = build_trainer(cfg)

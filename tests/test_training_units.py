@@ -11,8 +11,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from glad_rl.envs.config import make_config
 from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
-from glad_rl.training.config import ConfigError
+from glad_rl.training.config import ConfigError, small_demo_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -71,7 +72,7 @@ def test_gaussian_kl_is_exact():
                                          ("keep_every", -1)])
 def test_train_config_rejects_bad_values(field, value):
     cfg = TrainConfig()
-    setattr(cfg, field, value)
+    setattr(cfg.env if field == "stage" else cfg, field, value)  # the stage is the env config's
     with pytest.raises(ValueError, match=str(value)):
         cfg.validate()
 
@@ -84,8 +85,18 @@ def test_ppo_config_rejects_bad_values(field, value):
 
 
 def test_config_round_trips_through_dict():
-    cfg = TrainConfig(encoder="ame", terrain="flat", ppo=PPOConfig(epochs=3))
+    cfg = TrainConfig(encoder="ame", terrain="flat", ppo=PPOConfig(epochs=3), env=make_config(2, "walk"))
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(ValueError, match="unknown TrainConfig field 'env_overrides'"):
+        TrainConfig.from_dict({**cfg.to_dict(), "env_overrides": {}})
+
+
+def test_small_demo_config_refuses_unknown_names():
+    assert small_demo_config(num_envs=2, env=make_config(1, "walk")).env.preset == "walk"
+    with pytest.raises(ValueError, match="unknown TrainConfig field 'num_env'"):
+        small_demo_config(num_env=2)
+    with pytest.raises(ValueError, match="unknown TrainConfig field 'stage'.*make_config"):
+        small_demo_config(stage=2)
 
 
 def test_recipe_flags_build_typed_config(load_script):
@@ -101,11 +112,11 @@ def test_recipe_flags_build_typed_config(load_script):
     assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--stage", "2", "--terrain", "curriculum"]))
     assert cfg.stage == 2 and cfg.terrain is None and cfg.num_envs == 4
-    assert "compile_math" not in cfg.env_overrides
+    assert cfg.env == make_config(2) and not cfg.env.compile_math
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--compile-math"]))
-    assert cfg.env_overrides == {"compile_math": True}
+    assert cfg.env == make_config(1, compile_math=True)
     cfg, _ = recipe.config_from_args(recipe.parse_args(["--preset", "walk", "--amp", "true"]))
-    assert cfg.env_overrides == {"preset": "walk"} and cfg.ppo.amp is True and cfg.ppo.compile is False
+    assert cfg.env == make_config(1, "walk") and cfg.ppo.amp is True and cfg.ppo.compile is False
     with pytest.raises(SystemExit):
         recipe.parse_args(["--encoder", "transformer"])
 

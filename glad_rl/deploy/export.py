@@ -4,7 +4,7 @@ The ONNX graph is :class:`~glad_rl.deploy.deploy_policy.DeployPolicy` (normalise
 mode, mean action), exported by ``torch.onnx.export`` (dynamo exporter) with a dynamic batch axis and
 every weight inside the one file. The sidecar holds what a robot stack needs around it: the input
 layout, joint order, default pose, action scale and clip, PD gains, control rate, map geometry and the
-encoder / K used, plus the parity measured at export.
+encoder / K used, the env config the policy was trained in, plus the parity measured at export.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ __all__ = ["SIDECAR_FORMAT", "SIDECAR_VERSION", "INPUT_NAMES", "OUTPUT_NAMES", "
            "policy_metadata", "sidecar_path", "verify_onnx"]
 
 SIDECAR_FORMAT = "glad_rl.deploy_policy"
-SIDECAR_VERSION = 1
+SIDECAR_VERSION = 2  # 2: with the env config the policy was trained in (``env_config``)
 INPUT_NAMES = ("proprio", "height_map")
 OUTPUT_NAMES = ("action", "joint_target_offset")
 OPSET = 20
@@ -172,6 +172,7 @@ def policy_metadata(module: DeployPolicy, state: dict, env_cfg: EnvConfig, onnx_
                 "grid_xy": grid.tolist()},
         "imu": "base = pelvis: angular velocity from the pelvis IMU (axes of the pelvis body), gravity "
                "from its orientation quaternion (w, x, y, z; world z up)",
+        "env_config": asdict(env_cfg),
     }
 
 
@@ -207,11 +208,12 @@ def export_policy(checkpoint: str | os.PathLike, out: str | os.PathLike,
 
 
 def load_sidecar(path: str | os.PathLike) -> dict:
-    """Read and check a sidecar written by :func:`export_policy` (ValueError on another file)."""
+    """Read and check a sidecar written by :func:`export_policy`, version 1 (no ``env_config``) or 2
+    (ValueError on another file)."""
     path = Path(path)
     try:
         meta = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"cannot read policy sidecar {str(path)!r}: {err}") from err
-    check_format_tag(meta, SIDECAR_FORMAT, (SIDECAR_VERSION,), path, "policy sidecar", "sidecar")
+    check_format_tag(meta, SIDECAR_FORMAT, (1, SIDECAR_VERSION), path, "policy sidecar", "sidecar")
     return meta

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from glad_rl.deploy.runner import PolicyRunner, RobotState
-from glad_rl.envs.config import TerminationConfig
+from glad_rl.envs.config import TerminationConfig, env_config_from_dict
 from glad_rl.envs.robots import g1
 
 __all__ = ["RehearsalResult", "rehearse"]
@@ -45,12 +45,14 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
              min_height: float | None = None, max_tilt: float | None = None) -> RehearsalResult:
     """Run the exported policy at ``onnx_path`` for ``seconds`` on flat ground under ``command``
     (vx m/s, vy m/s, yaw rate rad/s); stops early when the robot falls: pelvis below ``min_height`` m
-    or tilted past ``max_tilt`` rad (None: the env's fall thresholds, ``TerminationConfig``'s
-    ``min_base_height`` and ``max_tilt_rad``)."""
-    fall = TerminationConfig()
+    or tilted past ``max_tilt`` rad (None: the fall thresholds of the env the policy was trained in,
+    ``min_base_height`` and ``max_tilt_rad`` of the sidecar's env config; a version-1 sidecar has none,
+    so today's defaults)."""
+    runner = PolicyRunner(onnx_path)
+    saved = runner.meta.get("env_config")
+    fall = TerminationConfig() if saved is None else env_config_from_dict(saved).terminations
     min_height = fall.min_base_height if min_height is None else min_height
     max_tilt = fall.max_tilt_rad if max_tilt is None else max_tilt
-    runner = PolicyRunner(onnx_path)
     control = runner.meta["control"]
     model = g1.build_model(None, timestep=control["sim_timestep_s"],
                            pd_natural_freq_hz=runner.meta["pd_gains"]["natural_freq_hz"])

@@ -362,8 +362,9 @@ class G1LocomotionEnv(EnvBase):
                    diverged: torch.Tensor | None, action: torch.Tensor, target: torch.Tensor,
                    draws: dict) -> dict:
         """A step's tensor math after the physics: state, contacts, the episode ends
-        (:data:`~glad_rl.envs.terminations.TERMINATIONS`), rewards, commands and the outputs, for ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, the backend's
-        ``diverged`` (N,) flags and the step's ``draws`` (:meth:`_draws`).
+        (:data:`~glad_rl.envs.terminations.TERMINATIONS`), rewards, commands and the outputs, for
+        ``action`` (N, 29) clipped, its PD ``target`` (N, 29) rad, the backend's ``diverged`` (N,) flags
+        and the step's ``draws`` (:meth:`_draws`).
 
         Envs whose state is non-finite or exploding (or ``diverged``) are terminated with ``nan_reset``
         set and zero reward; their other outputs are computed from the model's default state instead,

@@ -22,8 +22,8 @@ import torch
 from glad_rl.envs.locomotion import make_env
 
 
-def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int | None = None, steps: int = 100,
-                   seed: int = 0, action_std: float = 0.3, every: int = 2, width: int = 640,
+def render_rollout(out_dir: str | Path, terrain: str | None = "flat", stage: int | None = None,
+                   steps: int = 100, seed: int = 0, action_std: float = 0.3, every: int = 2, width: int = 640,
                    height: int = 480, policy: Callable | None = None, device: str = "cpu",
                    **env_overrides) -> list[Path]:
     """Step one robot and write every ``every``-th frame; return the paths.

@@ -22,8 +22,9 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from torch import Tensor, device
 
-__all__ = ["RewardInputs", "RewardTerm", "RewardConfig", "RewardFunction", "JointTable", "compute_reward_terms",
-           "per_joint_std", "swing_peak_update", "POSTURE_STD_WALKING", "POSTURE_STD_RUNNING"]
+__all__ = ["RewardInputs", "RewardTerm", "RewardConfig", "RewardFunction", "JointTable",
+           "compute_reward_terms", "per_joint_std", "swing_peak_update", "POSTURE_STD_WALKING",
+           "POSTURE_STD_RUNNING"]
 
 #: Per-joint values by substring of the joint name, first match wins: ((substring, value), ...).
 JointTable = tuple[tuple[str, float], ...]
@@ -70,7 +71,8 @@ class RewardInputs:
     terminated: Tensor
 
 
-def swing_peak_update(peak: Tensor, height: Tensor, contact: Tensor, touchdown: Tensor) -> tuple[Tensor, Tensor]:
+def swing_peak_update(peak: Tensor, height: Tensor, contact: Tensor,
+                      touchdown: Tensor) -> tuple[Tensor, Tensor]:
     """mjlab's swing-peak bookkeeping (``feet_swing_height``), all (N, 2): the running ``peak`` foot height
     grows with ``height`` while a foot is in the air (not ``contact``), is read at ``touchdown`` and then
     cleared. Returns (the new running peak, the peak read this step: 0 where no touchdown)."""
@@ -296,8 +298,8 @@ class Posture(RewardTerm):
     def bind(self, joint_names, device):
         import torch  # only here, where the tables become tensors: the module imports without torch
 
-        walking, running = (torch.tensor(per_joint_std(joint_names, table), dtype=torch.float32, device=device)
-                            for table in (self.std_walking, self.std_running))
+        walking, running = (torch.tensor(per_joint_std(joint_names, table), dtype=torch.float32,
+                                         device=device) for table in (self.std_walking, self.std_running))
         return functools.partial(self.__call__, std_walking=walking, std_running=running)
 
 

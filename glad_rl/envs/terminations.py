@@ -80,7 +80,8 @@ class Termination:
 
     def __post_init__(self):
         if self.kind not in (FALL, TIME_OUT):
-            raise ValueError(f"termination {self.name!r} has kind {self.kind!r}; choose {FALL!r} or {TIME_OUT!r}")
+            raise ValueError(f"termination {self.name!r} has kind {self.kind!r}; choose {FALL!r} or "
+                             f"{TIME_OUT!r}")
 
 
 #: Every episode end the env checks, in order.

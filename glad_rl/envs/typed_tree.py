@@ -15,7 +15,7 @@ from typing import Any, Union
 
 __all__ = ["Path", "leaf_paths", "typed_value", "set_path", "from_dict"]
 
-#: A field's place in a tree: the names of the fields from the root down, e.g. ("rewards", "posture", "weight").
+#: A field's place in a tree: the field names from the root down, e.g. ("rewards", "posture", "weight").
 Path = tuple[str, ...]
 
 
@@ -91,7 +91,8 @@ def from_dict(cls: type, data: dict, where: str = "") -> Any:
     hints, fields = _hints(cls), {f.name for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - fields)
     if unknown:
-        raise ValueError(f"unknown env config field {where + unknown[0]!r} ({cls.__name__} has no such field)")
+        raise ValueError(f"unknown env config field {where + unknown[0]!r} ({cls.__name__} has no such "
+                         "field)")
     kwargs = {}
     for name, value in data.items():
         hint = hints[name]

@@ -2,15 +2,48 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Sequence
 
 import torch
 
+from glad_rl.envs.config import EnvConfig
 from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.courses import EvalPolicy
 from glad_rl.training.checkpoint import load_checkpoint
-from glad_rl.training.trained_policy import load_policy
+from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
+
+#: Env config fields that change how fast an env runs, not what it computes.
+SPEED_FIELDS = ("compile_math", "check_action")
+
+
+def shared_env_config(paths: Sequence[str | os.PathLike]) -> EnvConfig:
+    """The env config the checkpoints at ``paths`` were all trained in (their :data:`SPEED_FIELDS` aside:
+    the first one's), for one evaluation env that serves them all. ValueError naming the first field in
+    which two of them differ."""
+    configs = [checkpoint_env_config(path) for path in paths]
+    first = _comparable(configs[0])
+    for path, cfg in zip(paths[1:], configs[1:], strict=True):
+        other = _comparable(cfg)
+        diff = next((k for k in first if first[k] != other.get(k)), None)
+        if diff is not None:
+            raise ValueError(f"checkpoints {str(paths[0])!r} and {str(path)!r} were trained in different "
+                             f"envs ({diff}: {first[diff]!r} vs {other[diff]!r}); evaluate them separately")
+    return configs[0]
+
+
+def _comparable(cfg: EnvConfig) -> dict:
+    """``cfg``'s fields by dotted path, less the speed knobs."""
+    def flat(obj, prefix=""):
+        for f in dataclasses.fields(obj):
+            value = getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                yield from flat(value, f"{prefix}{f.name}.")
+            else:
+                yield prefix + f.name, value
+
+    return {k: v for k, v in flat(cfg) if k not in SPEED_FIELDS}
 
 
 def load_eval_policies(paths: Sequence[str | os.PathLike], device: str | torch.device = "cpu",

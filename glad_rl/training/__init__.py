@@ -15,6 +15,7 @@ _WHERE = {
     "TrainConfig": "config", "small_demo_config": "config",
     "Distributed": "distributed", "init_distributed": "distributed",
     "RunningObsNorm": "normalizer",
+    "checkpoint_env_config": "trained_policy", "checkpoint_train_config": "trained_policy",
     "load_policy": "trained_policy",
     "NonFiniteError": "trainer", "PPOTrainer": "trainer",
 }

@@ -38,14 +38,13 @@ def g1_actor_critic(encoder: str, map_config: MapConfig | None = None, *, action
 
 def env_map_config(env: EnvBase, cfg: TrainConfig) -> MapConfig:
     """The map ``env`` observes: a ``G1LocomotionEnv``'s own ``cfg.map`` (under any transforms), or for
-    another env (a stand-in with the G1 env's specs) the map ``cfg``'s env settings describe."""
+    another env (a stand-in with the G1 env's specs) the map of the run's env config ``cfg.env``."""
     from glad_rl.envs import G1LocomotionEnv
-    from glad_rl.envs.config import make_config
 
     base = env.base_env if isinstance(env, TransformedEnv) else env
     if isinstance(base, G1LocomotionEnv):
         return base.cfg.map
-    return make_config(cfg.stage, **cfg.env_overrides).map
+    return cfg.env.map
 
 
 #: The first row of every scalar CSV file.
@@ -127,7 +126,8 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
 
 
 def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvBase:
-    """``make_env`` for ``cfg``, with the ten-level ``TerrainCurriculum`` on the curriculum layout.
+    """``make_env`` for ``cfg`` (its env config ``cfg.env``), with the ten-level ``TerrainCurriculum`` on the
+    curriculum layout.
 
     With ``dist``, rank r builds on its own device (``cuda:LOCAL_RANK``) with seed ``cfg.seed + r``: its
     own terrain layout draw, spawns, commands and curriculum draws.
@@ -139,9 +139,8 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     seed = cfg.seed + dist.rank
     # No per-step action check (a host sync on the GPU): a non-finite action is in the rollout, whose
     # check stops the run before the optimiser step (PPOTrainer.train_iteration).
-    overrides = {"check_action": False, **cfg.env_overrides}
-    env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, stage=cfg.stage, terrain=cfg.terrain,
-                   device=str(dist.device_for(cfg.device)), seed=seed, **overrides)
+    env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, terrain=cfg.terrain,
+                   device=str(dist.device_for(cfg.device)), seed=seed, config=cfg.env, check_action=False)
     if cfg.terrain is None:
         env = TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
     return env

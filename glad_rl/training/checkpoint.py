@@ -8,9 +8,13 @@ in its ``VecNorm``), plus the iteration and the trainer's own random streams. Ev
 dicts / str / ints, so ``torch.load(weights_only=True)`` reads it. This module reads and writes such
 dicts and knows nothing of the trainer.
 
-Version 2, the one written:
+Version 3, the one written:
 
-- ``format``, ``version``, ``encoder``, ``stage``, ``iteration``, ``action_dim``, ``config`` (plain dict);
+- ``format``, ``version``, ``encoder``, ``stage``, ``iteration``, ``action_dim``;
+- ``config``: the run's :class:`~glad_rl.training.config.TrainConfig` as a plain dict, less its env, and
+  beside it ``env_config``: the resolved :class:`~glad_rl.envs.config.EnvConfig` the run trained in
+  (``asdict``), which evaluation, rendering and export rebuild exactly
+  (``glad_rl.training.checkpoint_env_config``);
 - ``actor``, ``critic``, ``actor_norm``, ``critic_norm``, ``optimizer``: state dicts, identical on every
   rank of a data-parallel run;
 - ``world_size`` and ``rank_states``, one per rank: ``rng`` (``torch``, the trainer's device's
@@ -18,28 +22,55 @@ Version 2, the one written:
   ``TransformedEnv``'s transform, then the base env) and ``module_extra_state`` (that rank's Gumbel
   generators, by ``"actor." / "critic."`` state-dict key, :func:`extra_states`).
 
-Version 1 is read too (:func:`load_checkpoint` upgrades it in memory, see ``_upgrade_v1``).
+Versions 1 and 2 are read too: :func:`load_checkpoint` upgrades them in memory (``_upgrade_v1``,
+``_upgrade_v2``). They hold the stage and the env overrides, not the env, so their env config is re-derived
+from today's presets and defaults, with a note saying so.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import re
+import sys
 from pathlib import Path
 
 import torch
 from torch import nn
 
 CHECKPOINT_FORMAT = "glad_rl.ppo_checkpoint"
-CHECKPOINT_VERSION = 2
+CHECKPOINT_VERSION = 3
+_V2_KEYS = ("format", "version", "encoder", "stage", "iteration", "action_dim", "config", "actor", "critic",
+            "actor_norm", "critic_norm", "optimizer", "world_size", "rank_states")
 #: Keys every checkpoint holds, by format version.
 REQUIRED_KEYS = {
     1: ("format", "version", "encoder", "stage", "iteration", "action_dim", "config", "actor", "critic",
         "actor_norm", "critic_norm", "optimizer", "rng"),
-    2: ("format", "version", "encoder", "stage", "iteration", "action_dim", "config", "actor", "critic",
-        "actor_norm", "critic_norm", "optimizer", "world_size", "rank_states"),
+    2: _V2_KEYS,
+    3: (*_V2_KEYS, "env_config"),
 }
+#: Version-2 env overrides named reward parameters in one flat namespace; each is now a parameter of each
+#: term that read it (``rewards.<term>.<param>``).
+V2_REWARD_PARAMS = {
+    "tracking_sigma": ("track_lin_vel_xy.sigma", "track_lin_vel.sigma"),
+    "tracking_sigma_yaw": ("track_ang_vel_z.sigma", "track_ang_vel.sigma"),
+    "upright_sigma": ("upright.sigma",),
+    "posture_std_standing": ("posture.std_standing",),
+    "posture_std_walking": ("posture.std_walking",),
+    "posture_std_running": ("posture.std_running",),
+    "posture_walk_threshold": ("posture.walk_threshold",),
+    "posture_run_threshold": ("posture.run_threshold",),
+    "joint_soft_limit_factor": ("joint_limits.soft_limit_factor",),
+    "air_time_target_s": ("feet_air_time.target_s",),
+    "slip_command_threshold": ("feet_slip.command_threshold",),
+    "foot_height_target": ("foot_clearance.target_height", "foot_swing_height.target_height"),
+    "foot_command_threshold": ("foot_clearance.command_threshold", "foot_swing_height.command_threshold",
+                               "soft_landing.command_threshold"),
+    "self_collision_force": ("self_collisions.force_threshold",),
+}
+#: Files whose re-derived env config has been noted (once per file and process).
+_NOTED: set[str] = set()
 _ITER_FILE = re.compile(r"iter_(\d{6,})\.pt")
 
 
@@ -53,7 +84,7 @@ def check_format_tag(obj, fmt: str, versions: tuple[int, ...], path: str | os.Pa
     if not isinstance(obj, dict) or obj.get("format") != fmt:
         raise ValueError(f"{str(path)!r} is not a glad_rl {kind} (no format tag {fmt!r})")
     if obj.get("version") not in versions:
-        readable = " and ".join(map(str, versions))
+        readable = " and ".join(filter(None, (", ".join(map(str, versions[:-1])), str(versions[-1]))))
         raise ValueError(f"{str(path)!r} has {short} version {obj.get('version')}, this code reads version "
                          f"{readable}")
 
@@ -121,7 +152,7 @@ def write_run_checkpoint(snapshot: dict, out: str | os.PathLike, keep_last: int,
 
 def load_checkpoint(path: str | os.PathLike, encoder: str | None = None,
                     map_location: str | torch.device = "cpu") -> dict:
-    """Load and validate a checkpoint, in the version-2 layout whatever version the file has;
+    """Load and validate a checkpoint, in the version-3 layout whatever version the file has;
     ``encoder`` (when given) must match the one it was trained with.
 
     Raises:
@@ -145,8 +176,11 @@ def load_checkpoint(path: str | os.PathLike, encoder: str | None = None,
     missing = [k for k in REQUIRED_KEYS[state["version"]] if k not in state]
     if missing:
         raise ValueError(f"{str(path)!r} is not a complete glad_rl checkpoint: missing {missing}")
-    if state["version"] == 1:
+    written = state["version"]
+    if written == 1:
         state = _upgrade_v1(state, path)
+    if written in (1, 2):
+        state = _upgrade_v2(state, path, written)
     if encoder is not None and state["encoder"] != encoder:
         raise ValueError(f"{str(path)!r} holds a {state['encoder']!r} policy, but encoder {encoder!r} was "
                          "requested; pass the matching --encoder")
@@ -184,7 +218,34 @@ def _upgrade_v1(state: dict, path: Path) -> dict:
         raise ValueError(f"{str(path)!r} is a version-1 checkpoint without the per-rank state this code "
                          f"reads ({type(err).__name__}: {err})") from None
     state["world_size"] = state.get("world_size", len(ranks))
-    state["version"] = CHECKPOINT_VERSION
+    state["version"] = 2
+    return state
+
+
+def _upgrade_v2(state: dict, path: Path, written: int) -> dict:
+    """A version-2 checkpoint (``written`` as version 1 or 2) in the version-3 layout: its env config
+    re-derived from its stage and env overrides (reward parameters renamed by :data:`V2_REWARD_PARAMS`)
+    against today's presets and defaults, which may differ from those it was trained with; a note on
+    stderr says so."""
+    from glad_rl.envs.config import make_config
+
+    state, config = dict(state), dict(state["config"])
+    config.pop("stage", None)
+    overrides = dict(config.pop("env_overrides", {}))
+    preset = overrides.pop("preset", "paper")
+    renamed = {}
+    for name, value in overrides.items():
+        renamed.update({new: value for new in V2_REWARD_PARAMS.get(name, (name,))})
+    try:
+        env = make_config(int(state["stage"]), preset, **renamed)
+    except ValueError as err:
+        raise ValueError(f"{str(path)!r}: cannot re-derive the env of this version-{written} checkpoint "
+                         f"({err})") from None
+    if str(path) not in _NOTED:
+        _NOTED.add(str(path))
+        print(f"note: {path} is a version-{written} checkpoint without its env config: re-derived from stage "
+              f"{state['stage']}, preset {preset!r} and its overrides with today's defaults", file=sys.stderr)
+    state.update(config=config, env_config=dataclasses.asdict(env), version=CHECKPOINT_VERSION)
     return state
 
 

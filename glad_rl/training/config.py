@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 # recipe's --help reads).
 from glad_rl.collectors import COLLECTORS
 from glad_rl.envs.backends import BACKEND_NAMES
-from glad_rl.envs.config import COURSE_NAMES
+from glad_rl.envs.config import COURSE_NAMES, EnvConfig, env_config_from_dict, make_config
 from glad_rl.modules import ENCODER_NAMES
 
 LOGGER_NAMES = ("csv", "tensorboard")
@@ -93,13 +93,16 @@ class PPOConfig:
 
 @dataclass
 class TrainConfig:
-    """One training run. Defaults are the paper's scale; :func:`small_demo_config` is the CPU demo."""
+    """One training run. Defaults are the paper's scale; :func:`small_demo_config` is the CPU demo.
+
+    ``env`` is the run's env config, resolved once (``make_config(stage, preset, **overrides)``) and carried
+    whole: the trainer builds the env from it and the checkpoint stores it. The stage is ``env.stage``.
+    """
 
     encoder: str = "glad"
     backend: str = "cpu"
     device: str = "cpu"
     num_envs: int = 4096  # paper, "Training Details"
-    stage: int = 1
     terrain: str | None = None  # None: the stage's curriculum layout; "flat" or "a".."d" also accepted
     iterations: int = 10_000  # paper: 10,000 learning iterations per stage
     seed: int = 42  # paper: one fixed seed for all methods
@@ -117,8 +120,13 @@ class TrainConfig:
     logger: str = "csv"
     init_from: str | None = None
     resume: str | None = None
-    env_overrides: dict = field(default_factory=dict)  # extra ``make_env`` keyword arguments
+    env: EnvConfig = field(default_factory=make_config)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+
+    @property
+    def stage(self) -> int:
+        """The training stage (1 or 2): the env's."""
+        return self.env.stage
 
     def validate(self) -> None:
         """Raise a :class:`ConfigError` naming the first bad field (files are not looked at)."""
@@ -127,6 +135,9 @@ class TrainConfig:
                                             for n in names})
 
         self.ppo.validate()
+        if not isinstance(self.env, EnvConfig):
+            raise bad(f"{{env}} must be an EnvConfig (glad_rl.envs.config.make_config), got "
+                      f"{_text(type(self.env).__name__)}", "env")
         for name, valid in (("encoder", ENCODER_NAMES), ("backend", BACKEND_NAMES), ("logger", LOGGER_NAMES),
                             ("stage", (1, 2)), ("terrain", (None, "flat", *COURSE_NAMES))):
             if getattr(self, name) not in valid:
@@ -148,23 +159,34 @@ class TrainConfig:
             raise bad("pass either {init_from} or {resume}, not both", "init_from", "resume")
 
     def to_dict(self) -> dict:
-        """Plain dict (str / int / float / bool / None / dict) for checkpoints and logs."""
+        """Plain dict (str / int / float / bool / None / tuple / dict) for checkpoints and logs."""
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, d: dict) -> TrainConfig:
+        """The config :meth:`to_dict` wrote; ValueError naming a field this code does not have."""
         d = dict(d)
-        ppo = PPOConfig(**d.pop("ppo", {}))
-        return cls(**d, ppo=ppo)
+        ppo, env = d.pop("ppo", {}), d.pop("env", None)
+        for owner, given, fields in (("TrainConfig", d, _TRAIN_FIELDS), ("PPOConfig", ppo, _PPO_FIELDS)):
+            unknown = sorted(set(given) - fields)
+            if unknown:
+                raise ValueError(f"unknown {owner} field {unknown[0]!r}")
+        return cls(**d, ppo=PPOConfig(**ppo), env=make_config() if env is None else env_config_from_dict(env))
 
 
 _PPO_FIELDS = {f.name for f in dataclasses.fields(PPOConfig)}
+_TRAIN_FIELDS = {f.name for f in dataclasses.fields(TrainConfig)} - {"ppo", "env"}
 
 
 def small_demo_config(**overrides) -> TrainConfig:
-    """The no-flag default: a few envs and iterations on flat ground, small enough for a laptop's CPU."""
+    """The no-flag default: a few envs and iterations on flat ground, small enough for a laptop's CPU.
+
+    ``overrides`` are :class:`TrainConfig` fields, e.g. ``env=make_config(1, "walk")``; ValueError on any
+    other name."""
+    unknown = sorted(set(overrides) - _TRAIN_FIELDS - {"ppo", "env"})
+    if unknown:
+        raise ValueError(f"unknown TrainConfig field {unknown[0]!r} (the env's stage, preset and overrides "
+                         "go in env=make_config(stage, preset, **overrides))")
     cfg = TrainConfig(num_envs=4, iterations=5, terrain="flat", out="runs/demo", checkpoint_every=5,
                       ppo=PPOConfig(steps_per_env=24, minibatches=2))
-    for k, v in overrides.items():
-        setattr(cfg, k, v)
-    return cfg
+    return dataclasses.replace(cfg, **overrides)

@@ -7,15 +7,26 @@ import os
 import torch
 from tensordict.nn import ProbabilisticTensorDictSequential
 
-from glad_rl.envs.config import EnvConfig, make_config
+from glad_rl.envs.config import EnvConfig, env_config_from_dict
 from glad_rl.training.build import NORM_KEYS, g1_actor_critic
 from glad_rl.training.checkpoint import load_checkpoint
+from glad_rl.training.config import TrainConfig
 from glad_rl.training.normalizer import RunningObsNorm
 
 
-def checkpoint_env_config(state: dict) -> EnvConfig:
-    """The env configuration a checkpoint was trained with (its stage plus ``env_overrides``)."""
-    return make_config(int(state["stage"]), **state["config"].get("env_overrides", {}))
+def checkpoint_env_config(checkpoint: str | os.PathLike | dict) -> EnvConfig:
+    """The env configuration a checkpoint (a path, or a state from :func:`load_checkpoint`) was trained in,
+    exactly as it was saved, whatever today's defaults are (a version-1 or -2 file's is re-derived by
+    :func:`load_checkpoint`, which notes so)."""
+    state = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    return env_config_from_dict(state["env_config"])
+
+
+def checkpoint_train_config(checkpoint: str | os.PathLike | dict) -> TrainConfig:
+    """The run configuration of a checkpoint (a path or a loaded state), its env from
+    :func:`checkpoint_env_config`."""
+    state = checkpoint if isinstance(checkpoint, dict) else load_checkpoint(checkpoint)
+    return TrainConfig.from_dict({**state["config"], "env": state["env_config"]})
 
 
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu", encoder: str | None = None,

@@ -339,8 +339,8 @@ class PPOTrainer:
 
     def state_dict(self) -> dict:
         """Everything a resumed run needs, as host copies: the parts' state dicts, every rank's own state,
-        the iteration and the config (the checkpoint's version-2 layout, :mod:`.checkpoint`, without its
-        format tag).
+        the iteration, the config and beside it the run's resolved env config (the checkpoint's version-3
+        layout, :mod:`.checkpoint`, without its format tag).
 
         Collective in a data-parallel run (rank 0 gathers every rank's state); the other ranks get only
         ``{"iteration": ...}``, since only rank 0 writes.
@@ -349,8 +349,10 @@ class PPOTrainer:
         if not self.dist.is_main:
             return {"iteration": self.iteration}
         cfg = self.cfg
+        config = cfg.to_dict()
+        env_config = config.pop("env")
         return {"encoder": cfg.encoder, "stage": cfg.stage, "iteration": self.iteration,
-                "action_dim": int(self.env.action_spec.shape[-1]), "config": cfg.to_dict(),
+                "action_dim": int(self.env.action_spec.shape[-1]), "config": config, "env_config": env_config,
                 **_host({name: part.state_dict() for name, part in self._parts().items()}),
                 "world_size": self.dist.world_size, "rank_states": rank_states}
 
