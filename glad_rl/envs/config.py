@@ -262,13 +262,13 @@ ENV_PRESETS: dict[str, Callable[[int], EnvConfig]] = {
     "paper": paper_config, "walk": walk_config, "stand": stand_config}
 
 #: Fields a preset function sets and no override may change.
-_NOT_OVERRIDABLE = {("stage",): "the stage", ("preset",): "the preset"}
+_NOT_OVERRIDABLE = {("stage",), ("preset",)}
 
 
 @functools.cache
 def _names() -> tuple[dict[str, Path], dict[str, list[str]]]:
     """(name -> path, ambiguous short name -> the full names it could mean); see :func:`override_names`."""
-    paths = {p: h for p, h in leaf_paths(EnvConfig).items() if p not in _NOT_OVERRIDABLE}
+    paths = [p for p in leaf_paths(EnvConfig) if p not in _NOT_OVERRIDABLE]
     full = {".".join(p): p for p in paths}
     short: dict[str, list[Path]] = {}
     for p in paths:
@@ -278,9 +278,9 @@ def _names() -> tuple[dict[str, Path], dict[str, list[str]]]:
             short.setdefault(p[1], []).append(p)
     names, ambiguous = dict(full), {}
     for name, found in short.items():
-        if name in full or len(found) > 1:
+        if len(found) > 1:
             ambiguous[name] = sorted(".".join(p) for p in found)
-        else:
+        elif name not in full:  # a full path always means itself
             names[name] = found[0]
     return names, ambiguous
 

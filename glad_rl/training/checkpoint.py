@@ -39,6 +39,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from glad_rl.envs.config import make_config
+
 CHECKPOINT_FORMAT = "glad_rl.ppo_checkpoint"
 CHECKPOINT_VERSION = 3
 _V2_KEYS = ("format", "version", "encoder", "stage", "iteration", "action_dim", "config", "actor", "critic",
@@ -227,8 +229,6 @@ def _upgrade_v2(state: dict, path: Path, written: int) -> dict:
     re-derived from its stage and env overrides (reward parameters renamed by :data:`V2_REWARD_PARAMS`)
     against today's presets and defaults, which may differ from those it was trained with; a note on
     stderr says so."""
-    from glad_rl.envs.config import make_config
-
     state, config = dict(state), dict(state["config"])
     config.pop("stage", None)
     overrides = dict(config.pop("env_overrides", {}))
