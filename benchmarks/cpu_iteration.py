@@ -20,6 +20,7 @@ from pathlib import Path
 
 import torch
 
+from glad_rl.envs.config import make_config
 from glad_rl.training import PPOConfig, build_trainer, small_demo_config
 
 
@@ -65,7 +66,7 @@ def main() -> None:
     args.out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         cfg = small_demo_config(num_envs=args.num_envs, iterations=10**6, seed=1, out=tmp,
-                                env_overrides={"preset": args.preset},
+                                env=make_config(1, args.preset),
                                 ppo=PPOConfig(steps_per_env=args.steps_per_env))
         trainer = build_trainer(cfg, logger=None)
         trainer.train_iteration()  # warm-up

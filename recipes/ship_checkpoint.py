@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],
         "iterations": iterations,
         "env_steps": iterations * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
-        "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_overrides": cfg["env_overrides"],
+        "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_config": state["env_config"],
         "seed": cfg["seed"], "train_wall_time_s": wall,
         "train_minutes": None if wall is None else round(wall / 60, 1),
         "card": args.card, "machine": args.card or this_machine(), "shipped": time.strftime("%Y-%m-%d"),

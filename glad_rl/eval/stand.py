@@ -112,17 +112,16 @@ def stand_check(checkpoint: str | os.PathLike, cfg: StandCheckConfig | None = No
     from tqdm import tqdm
 
     from glad_rl.envs import make_env
-    from glad_rl.training.checkpoint import load_checkpoint
-    from glad_rl.training.trained_policy import load_policy
+    from glad_rl.envs.config import with_stage
+    from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
 
     cfg = StandCheckConfig() if cfg is None else cfg
     cfg.validate()
-    overrides = dict(load_checkpoint(checkpoint)["config"].get("env_overrides", {}))
+    env_cfg = with_stage(checkpoint_env_config(checkpoint), 1)
     policy = load_policy(checkpoint, device="cpu")
     policy.eval()
-    env = make_env(backend="cpu", num_envs=cfg.num_robots, stage=1, terrain="flat", device="cpu",
-                   seed=cfg.seed, **{**overrides, "fixed_command": (0.0, 0.0, 0.0),
-                                     "episode_length_s": cfg.duration_s + 1})
+    env = make_env(backend="cpu", num_envs=cfg.num_robots, terrain="flat", device="cpu", seed=cfg.seed,
+                   config=env_cfg, fixed_command=(0.0, 0.0, 0.0), episode_length_s=cfg.duration_s + 1)
     try:
         with tqdm(total=math.ceil(cfg.duration_s / env.dt - 1e-9), desc="stand check", unit="step",
                   disable=not progress, dynamic_ncols=True) as bar:
