@@ -7,10 +7,12 @@ libraries print are made here for the recipe's own process only; importing :mod:
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import sys
 from typing import NoReturn
 
-__all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "fail", "parse_bool", "plural", "quiet_warp"]
+__all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "fail", "importable", "parse_bool", "plural",
+           "quiet_warp"]
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
@@ -49,6 +51,14 @@ class DefaultsHelpFormatter(argparse.RawDescriptionHelpFormatter):
                 and "default" not in text.lower()):
             text += " (default: %(default)s)"
         return text
+
+
+def importable(name: str) -> bool:
+    """Whether the module ``name`` can be imported here (found, without importing it)."""
+    try:
+        return importlib.util.find_spec(name) is not None
+    except (ImportError, ValueError):  # ValueError: a module in sys.modules without a spec (or None)
+        return False
 
 
 def plural(count: int, noun: str) -> str:

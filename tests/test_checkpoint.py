@@ -16,6 +16,9 @@ from glad_rl.training import (
     small_demo_config,
 )
 from glad_rl.training.checkpoint import iteration_checkpoint_name, prune_checkpoints
+from glad_rl.training.flags import config_from_args, parse_args
+from glad_rl.training.preflight import check_config
+from glad_rl.training.run_dir import MARKER
 
 
 @pytest.fixture(scope="module")
@@ -128,19 +131,18 @@ def test_load_policy_reproduces_trained_actor(trained):
     assert torch.equal(policy.module[0].stats[0].count, trainer.actor_norm.stats[0].count)
 
 
-def test_recipe_resume_takes_the_checkpoint_config(trained, load_script):
-    recipe = load_script("recipes/ppo_glad.py")
+def test_recipe_resume_takes_the_checkpoint_config(trained):
     _, path = trained
-    cfg, demo = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7"]))
+    cfg, demo = config_from_args(parse_args(["--resume", str(path), "--iterations", "7"]))
     assert not demo and cfg.resume == str(path) and cfg.iterations == 7
     assert cfg.num_envs == 2 and cfg.ppo.steps_per_env == 4 and cfg.terrain == "flat"
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "7",
+    cfg, _ = config_from_args(parse_args(["--resume", str(path), "--iterations", "7",
                                                         "--compile-math"]))
     assert cfg.env_overrides["compile_math"] is True  # a speed knob: may change on resume
     with pytest.raises(ValueError, match="--num-envs 8 conflicts"):
-        recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--num-envs", "8"]))
+        config_from_args(parse_args(["--resume", str(path), "--num-envs", "8"]))
     with pytest.raises(ValueError, match="'ame'"):
-        recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--encoder", "ame"]))
+        config_from_args(parse_args(["--resume", str(path), "--encoder", "ame"]))
 
 
 def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_path, monkeypatch, capsys):
@@ -177,14 +179,15 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
         assert exit_info.value.code == 2 and message in err and err.count("\n") == 1, (argv, err)
     assert list(cwd.iterdir()) == []
     # Resuming writes into the run's own directory, wherever it is started from: allowed.
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--resume", str(path), "--iterations", "3"]))
+    cfg, _ = config_from_args(parse_args(["--resume", str(path), "--iterations", "3"]))
     assert cfg.out == str(run)
-    recipe.check_config(cfg)
-    # So is a loose checkpoint with --out, and an --out whose logs have no checkpoint beside them.
+    check_config(cfg)
+    # So is a loose checkpoint with --out, and a run whose logs have no checkpoint beside them.
     stale = tmp_path / "stale"
     (stale / "logs" / "scalars").mkdir(parents=True)
+    (stale / MARKER).touch()
     for argv in (["--resume", str(loose), "--iterations", "3", "--out", "copy"], ["--out", str(stale)]):
-        recipe.check_config(recipe.config_from_args(recipe.parse_args(argv))[0])
+        check_config(config_from_args(parse_args(argv))[0])
 
 
 def test_resume_from_elsewhere_continues_in_the_checkpoints_run(trained, load_script, tmp_path, monkeypatch,
@@ -206,6 +209,49 @@ def test_resume_from_elsewhere_continues_in_the_checkpoints_run(trained, load_sc
     assert load_checkpoint(last)["iteration"] == 2 and (run / "checkpoints" / "iter_000002.pt").is_file()
     rows = (run / "logs" / "scalars" / "kl.csv").read_text().splitlines()
     assert rows[0] == "iteration,value" and [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+
+
+def test_recipe_rewinds_a_run_only_when_asked(trained, load_script, tmp_path, capsys, one_torch_thread):
+    import shutil
+
+    recipe = load_script("recipes/ppo_glad.py")
+    _, path = trained
+    run = tmp_path / "run"
+    shutil.copytree(path.parent.parent, run)
+    later = run / "checkpoints" / "iter_000003.pt"  # a later checkpoint of the run (only its name counts)
+    shutil.copy(path, later)
+    first = run / "checkpoints" / "iter_000001.pt"
+    argv = ["--resume", str(first), "--iterations", "2", "--no-progress"]
+    with pytest.raises(SystemExit):
+        recipe.main(argv)
+    err = capsys.readouterr().err
+    assert f"--resume {first} is at iteration 1, but the run in {run} is at iteration 3 ({later})" in err
+    assert "pass --rewind" in err and err.count("\n") == 1 and later.is_file()
+    assert recipe.main([*argv, "--rewind"]) == "done"
+    assert f"moved iter_000003.pt to {run / 'checkpoints' / 'rewound_to_000001'}" in capsys.readouterr().out
+    assert (run / "checkpoints" / "rewound_to_000001" / "iter_000003.pt").is_file()
+    assert load_checkpoint(run / "checkpoints" / "last.pt")["iteration"] == 2
+    rows = (run / "logs" / "scalars" / "kl.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
+
+
+def test_an_unreadable_last_checkpoint_names_the_newest_readable_one_beside_it(trained, tmp_path):
+    _, path = trained
+    folder = tmp_path / "checkpoints"
+    folder.mkdir()
+    (folder / "iter_000001.pt").write_bytes(path.read_bytes())
+    (folder / "iter_000002.pt").write_bytes(path.read_bytes()[:1000])  # cut short too
+    (folder / "last.pt").write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(ValueError) as err:
+        load_checkpoint(folder / "last.pt")
+    assert str(err.value).endswith(f"; the newest readable checkpoint beside it is '{folder / 'iter_000001.pt'}'")
+    assert "beside it" not in _load_error(folder / "iter_000002.pt")
+
+
+def _load_error(path) -> str:
+    with pytest.raises(ValueError) as err:
+        load_checkpoint(path)
+    return str(err.value)
 
 
 # ------------------------------------------------------------------------ version 1 (the old layout)

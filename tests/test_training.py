@@ -14,6 +14,7 @@ import torch
 from glad_rl.envs.config import RewardConfig
 from glad_rl.modules import ENCODERS
 from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, small_demo_config
+from glad_rl.training.run_dir import MARKER
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -255,8 +256,10 @@ def test_recipe_that_fails_before_its_first_checkpoint_leaves_nothing_behind(tmp
         recipe.main(argv)
     assert list(tmp_path.iterdir()) == []
     monkeypatch.undo()
-    # A run killed outright (SIGKILL) leaves its logs: the next run in that --out removes them and starts.
+    # A run killed outright (SIGKILL) leaves its marked directory and logs: the next run in that --out
+    # removes them and starts.
     (out / "logs" / "scalars").mkdir(parents=True)
+    (out / MARKER).write_text("glad_rl run directory\npid 1\n")
     (out / "logs" / "scalars" / "kl.csv").write_text("iteration,value\n1,0.5\n2,0.5\n")
     assert recipe.main([*TINY_FLAGS, "--iterations", "1", "--out", str(out)]) == "done"
     said = capsys.readouterr().out

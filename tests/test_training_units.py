@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import subprocess
 import sys
@@ -11,8 +12,10 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
+from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl, memory
 from glad_rl.training.config import ConfigError
+from glad_rl.training.flags import PPO_HELP, config_from_args, defaults, parse_args
+from glad_rl.training.resume import RESUME_FLAGS
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -88,26 +91,25 @@ def test_config_round_trips_through_dict():
     assert TrainConfig.from_dict(cfg.to_dict()) == cfg
 
 
-def test_recipe_flags_build_typed_config(load_script):
-    recipe = load_script("recipes/ppo_glad.py")
-    cfg, demo = recipe.config_from_args(recipe.parse_args([]))
+def test_recipe_flags_build_typed_config():
+    cfg, demo = config_from_args(parse_args([]))
     assert demo and cfg.num_envs == 4 and cfg.terrain == "flat" and cfg.backend == "cpu"
-    cfg, demo = recipe.config_from_args(recipe.parse_args(
+    cfg, demo = config_from_args(parse_args(
         ["--paper-scale", "--backend", "warp", "--device", "cuda", "--encoder", "ame_gc", "--epochs", "3",
          "--lr", "5e-4", "--clip-value", "false"]))
     assert not demo and cfg.num_envs == 4096 and cfg.iterations == 10_000 and cfg.seed == 42
     assert cfg.terrain is None and cfg.backend == "warp" and cfg.encoder == "ame_gc"
     assert cfg.ppo.epochs == 3 and cfg.ppo.lr == 5e-4 and cfg.ppo.clip_value is False
     assert cfg.ppo.steps_per_env == 24 and cfg.ppo.minibatches == 4
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--stage", "2", "--terrain", "curriculum"]))
+    cfg, _ = config_from_args(parse_args(["--stage", "2", "--terrain", "curriculum"]))
     assert cfg.stage == 2 and cfg.terrain is None and cfg.num_envs == 4
     assert "compile_math" not in cfg.env_overrides
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--compile-math"]))
+    cfg, _ = config_from_args(parse_args(["--compile-math"]))
     assert cfg.env_overrides == {"compile_math": True}
-    cfg, _ = recipe.config_from_args(recipe.parse_args(["--preset", "walk", "--amp", "true"]))
+    cfg, _ = config_from_args(parse_args(["--preset", "walk", "--amp", "true"]))
     assert cfg.env_overrides == {"preset": "walk"} and cfg.ppo.amp is True and cfg.ppo.compile is False
     with pytest.raises(SystemExit):
-        recipe.parse_args(["--encoder", "transformer"])
+        parse_args(["--encoder", "transformer"])
 
 
 def test_config_error_spells_fields_either_way():
@@ -122,9 +124,8 @@ def test_config_error_spells_fields_either_way():
 
 @pytest.mark.parametrize("text,value", [("true", True), ("Yes", True), ("1", True), ("on", True),
                                         ("false", False), ("NO", False), ("0", False), ("off", False)])
-def test_recipe_bool_flags_parse(load_script, text, value):
-    recipe = load_script("recipes/ppo_glad.py")
-    assert recipe.parse_args(["--adaptive-lr", text]).adaptive_lr is value
+def test_recipe_bool_flags_parse(text, value):
+    assert parse_args(["--adaptive-lr", text]).adaptive_lr is value
 
 
 @pytest.mark.parametrize("argv,message", [
@@ -165,6 +166,8 @@ def refusal(recipe, argv, capsys) -> str:
 
 
 def test_recipe_refuses_an_out_it_cannot_use(load_script, tmp_path, monkeypatch, capsys):
+    from glad_rl.training import run_dir
+
     recipe = load_script("recipes/ppo_glad.py")
     monkeypatch.chdir(tmp_path)
     (tmp_path / "notes.txt").write_text("a file")
@@ -174,7 +177,7 @@ def test_recipe_refuses_an_out_it_cannot_use(load_script, tmp_path, monkeypatch,
     def read_only(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(recipe.tempfile, "TemporaryDirectory", read_only)  # a read-only directory
+    monkeypatch.setattr(run_dir.tempfile, "TemporaryDirectory", read_only)  # a read-only directory
     err = refusal(recipe, ["--out", "runs/x"], capsys)
     assert f"--out runs/x: cannot write into {tmp_path} (Permission denied)" in err
     monkeypatch.undo()
@@ -187,19 +190,18 @@ def test_recipe_refuses_an_out_it_cannot_use(load_script, tmp_path, monkeypatch,
 
 def test_recipe_refuses_more_envs_than_memory_holds_and_says_what_fits(load_script, tmp_path, monkeypatch,
                                                                       capsys):
+    from glad_rl.training import preflight
+
     recipe = load_script("recipes/ppo_glad.py")
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(recipe, "available_memory_bytes", lambda: 24 * 2**30)
+    monkeypatch.setattr(preflight, "available_memory_bytes", lambda: 24 * 2**30)
     err = refusal(recipe, ["--num-envs", "100000"], capsys)
     assert "--num-envs 100000 needs about " in err and "but 24.0 GiB is available here; about " in err
     fits = int(err.split("about ")[-1].split(" envs fit")[0])
-    cfg = recipe.small_demo_config(num_envs=fits)
-    recipe.check_memory(cfg, 24 * 2**30)  # what it says fits, fits
-    cfg.num_envs = fits + 1
+    memory.check_memory(fits, 24, 24 * 2**30)  # what it says fits, fits (the demo's 24 steps per env)
     with pytest.raises(ValueError, match=f"--num-envs {fits + 1} needs"):
-        recipe.check_memory(cfg, 24 * 2**30)
-    cfg.num_envs = 10**6
-    recipe.check_memory(cfg, None)  # memory unknown: not checked
+        memory.check_memory(fits + 1, 24, 24 * 2**30)
+    memory.check_memory(10**6, 24, None)  # memory unknown: not checked
     assert list(tmp_path.iterdir()) == []
 
 
@@ -215,13 +217,12 @@ def test_progress_shows_no_nan_before_an_episode_finished():
 
 
 def test_help_and_readme_agree_on_resume_flags_and_compile_math(load_script):
-    recipe = load_script("recipes/ppo_glad.py")
     readme = " ".join((ROOT / "README.md").read_text().split())
-    assert f"only {', '.join(recipe.RESUME_FLAGS)} may change" in readme
-    assert recipe.RESUME_FLAGS == ("--iterations", "--out", "--checkpoint-every", "--keep-last",
-                                   "--keep-every", "--logger", "--compile-math")
-    parser_help = _help_text(recipe)
-    assert f"only {', '.join(recipe.RESUME_FLAGS)} may change" in parser_help
+    assert f"only {', '.join(RESUME_FLAGS)} may change" in readme
+    assert RESUME_FLAGS == ("--iterations", "--out", "--checkpoint-every", "--keep-last", "--keep-every",
+                            "--logger", "--compile-math")
+    parser_help = _help_text(load_script("recipes/ppo_glad.py"))
+    assert f"only {', '.join(RESUME_FLAGS)} may change" in parser_help
     compile_math = parser_help.split("--compile-math torch.compile")[1].split("--no-progress")[0]
     assert "docs/BENCHMARKS.md" in compile_math and not any(c.isdigit() for c in compile_math), compile_math
     assert "38 s of compile" in readme
@@ -247,10 +248,9 @@ def test_eval_glad_help_shows_defaults(load_script):
     assert "(default: None)" not in text and "(default: False)" not in text
 
 
-def test_recipe_help_is_fast_and_shows_every_default(load_script):
+def test_recipe_help_is_fast_and_shows_every_default():
     """--help imports neither torch nor mujoco (it took 8.5 s when it did) and shows each flag's demo /
     paper default."""
-    recipe = load_script("recipes/ppo_glad.py")
     code = ("import runpy, sys\nsys.argv = ['ppo_glad.py', '--help']\ntry:\n"
             f"    runpy.run_path({str(ROOT / 'recipes' / 'ppo_glad.py')!r}, run_name='__main__')\n"
             "except SystemExit:\n    pass\n"
@@ -261,9 +261,9 @@ def test_recipe_help_is_fast_and_shows_every_default(load_script):
     text = " ".join(out.split())
     assert "robots (per rank with --distributed) (demo 4, --paper-scale 4096)" in text
     assert "test course a-d (demo flat, --paper-scale curriculum)" in text
-    for name, help_text in recipe.PPO_HELP.items():
+    for name, help_text in PPO_HELP.items():
         flag = "--" + name.replace("_", "-")
-        assert f"{help_text} {recipe._defaults(name)}" in text and flag in text, name
+        assert f"{help_text} {defaults(name)}" in text and flag in text, name
     assert "--minibatches MINIBATCHES minibatches per epoch" in text and "(demo 2, --paper-scale 4)" in text
     assert "--adaptive-lr BOOL adapt the learning rate" in text and "(default true)" in text
 
@@ -275,9 +275,9 @@ def test_counts_read_right():
         "1 iteration", "0 envs", "5 iterations")
 
 
-def test_timings_are_in_the_docs_not_in_the_help(load_script):
+def test_timings_are_in_the_docs_not_in_the_help():
     """The README (a doc) says how long the demo takes; the recipe's --help description says what it does."""
-    doc = " ".join(load_script("recipes/ppo_glad.py").__doc__.split())
+    doc = " ".join(ast.get_docstring(ast.parse((ROOT / "recipes" / "ppo_glad.py").read_text())).split())
     readme = " ".join((ROOT / "README.md").read_text().split())
     assert "It takes about 10 s on 2 idle cores and over a minute when other jobs keep them busy" in readme
     assert " s on " not in doc and "minute" not in doc and "H200" not in doc and "H100" not in doc

@@ -88,6 +88,12 @@ def iteration_checkpoint_name(iteration: int) -> str:
     return f"iter_{iteration:06d}.pt"
 
 
+def iteration_of_name(name: str) -> int | None:
+    """The iteration in an ``iter_XXXXXX.pt`` file name, None for any other name."""
+    m = _ITER_FILE.fullmatch(name)
+    return int(m.group(1)) if m else None
+
+
 def prune_checkpoints(directory: str | os.PathLike, newest: int, keep_last: int,
                       keep_every: int) -> list[Path]:
     """Delete ``iter_XXXXXX.pt`` files of ``directory`` up to iteration ``newest``, except the ``keep_last``
@@ -97,9 +103,9 @@ def prune_checkpoints(directory: str | os.PathLike, newest: int, keep_last: int,
     directory = Path(directory)
     found = {}
     for p in directory.glob("iter_*.pt"):
-        m = _ITER_FILE.fullmatch(p.name)
-        if m and int(m.group(1)) <= newest:
-            found[int(m.group(1))] = p
+        it = iteration_of_name(p.name)
+        if it is not None and it <= newest:
+            found[it] = p
     keep = set(sorted(found)[-keep_last:] if keep_last > 0 else ())
     keep |= {i for i in found if keep_every > 0 and i % keep_every == 0}
     removed = [found[i] for i in sorted(found) if i not in keep] + sorted(directory.glob("*.tmp"))
@@ -140,7 +146,7 @@ def load_checkpoint(path: str | os.PathLike, encoder: str | None = None,
         state = torch.load(path, map_location=map_location, weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, OSError) as err:
         raise ValueError(f"{str(path)!r} is not a glad_rl checkpoint: torch.load cannot read it "
-                         f"({_load_failure(path, err)})") from None
+                         f"({_load_failure(path, err)}){_intact_beside(path)}") from None
     check_format_tag(state, CHECKPOINT_FORMAT, tuple(REQUIRED_KEYS), path, "checkpoint", "checkpoint")
     missing = [k for k in REQUIRED_KEYS[state["version"]] if k not in state]
     if missing:
@@ -162,6 +168,21 @@ def _load_failure(path: Path, err: BaseException) -> str:
         return "not a file torch.save wrote, or one holding Python objects besides tensors and containers"
     first = str(err).split(". ")[0].strip()
     return first or type(err).__name__
+
+
+def _intact_beside(path: Path) -> str:
+    """``; the newest readable checkpoint beside it is ...`` for an unreadable ``last.pt`` of a run's
+    ``checkpoints/`` (a copy cut short, a full disk), else ``""``."""
+    if path.name != "last.pt":
+        return ""
+    newest_first = sorted(path.parent.glob("iter_*.pt"), key=lambda q: iteration_of_name(q.name) or -1)[::-1]
+    for p in newest_first:
+        try:
+            torch.load(p, map_location="cpu", weights_only=True, mmap=True)
+        except (pickle.UnpicklingError, RuntimeError, EOFError, OSError):
+            continue
+        return f"; the newest readable checkpoint beside it is {str(p)!r}"
+    return ""
 
 
 def _upgrade_v1(state: dict, path: Path) -> dict:
