@@ -367,3 +367,24 @@ def test_ctrl_c_while_the_recipe_imports_is_one_line(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "ppo_glad.py: interrupted while starting: nothing saved\n" and proc.stdout == ""
     assert list(tmp_path.iterdir()) == []
+
+
+def test_ctrl_c_that_an_import_turns_into_an_import_error_is_one_line(tmp_path):
+    """MuJoCo's start-up turns a Ctrl-C that lands in it into ``ImportError: initialization failed``: still
+    one line, exit status 130, nothing left in --out."""
+    code = ("import os, runpy, signal, sys, time\n"
+            "class MujocoLikeInit:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'torchrl':\n"
+            "            try:\n"
+            "                os.kill(os.getpid(), signal.SIGINT)\n"
+            "                time.sleep(5)\n"
+            "            except KeyboardInterrupt:\n"
+            "                raise ImportError('initialization failed') from None\n"
+            "sys.meta_path.insert(0, MujocoLikeInit())\n"
+            f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
+            f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr == "ppo_glad.py: interrupted before training started: nothing saved\n"
+    assert list(tmp_path.iterdir()) == []
