@@ -7,29 +7,41 @@ instances and ``--robots`` robots in parallel, all starting facing +x with a fix
 course time at the commanded speed: 20 s on a/b, 25 s on c/d). GLAD-family checkpoints are run at
 every K of ``--k`` (changed at inference only, as in Table II).
 
-    python recipes/eval_glad.py --checkpoint runs/glad/checkpoints/last.pt --out runs/eval      # paper scale
+    python recipes/eval_glad.py --checkpoint runs/glad/checkpoints/last.pt --backend warp --device cuda \\
+        --out runs/eval                                                        # paper scale, on a GPU
+    python recipes/eval_glad.py --checkpoint CKPT --robots 32 --instances 8 --seeds 2 --out runs/eval_cpu
+                                                                               # a laptop's CPU (~3.5 GiB)
     python recipes/eval_glad.py --checkpoint CKPT --robots 4 --instances 2 --seeds 1 --courses a \\
-        --time-limit 2 --out /tmp/eval                                                           # smoke test
+        --time-limit 2 --out /tmp/eval                                         # smoke test
 
+On the CPU backend at --env-stage 2 every robot holds its own copy of the MuJoCo model, so memory grows
+with --robots: a run the estimate says will not fit this machine is refused before anything is built.
 Writes ``success.md`` / ``attention.md`` (markdown tables), ``success.csv`` / ``attention.csv`` and
-``results.json`` under ``--out``.
+``results.json`` under ``--out``, again as each course and seed finishes (``meta.runs_done`` of
+``meta.runs_total``).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, quiet_warp
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, quiet_warp
 from glad_rl.envs.config import COURSE_NAMES, COURSE_VX
 from glad_rl.eval.courses import EvalConfig, default_time_limit, evaluate
 from glad_rl.eval.eval_policies import load_eval_policies
+from glad_rl.eval.memory import check_eval_memory
 from glad_rl.eval.tables import write_tables
 from glad_rl.training.checkpoint import load_checkpoint
+from glad_rl.training.memory import available_memory_bytes
+
+PROG = "eval_glad.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter)
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                           formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", nargs="+", required=True, help="one or more PPO checkpoints (.pt)")
     p.add_argument("--label", nargs="*", default=None, help="table row names, one per checkpoint")
     p.add_argument("--backend", default="cpu", choices=("cpu", "warp"),
@@ -53,13 +65,34 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", required=True, help="output directory for the tables")
     args = p.parse_args(argv)
     args.courses = tuple(c.strip() for c in args.courses.split(",") if c.strip())
-    args.k = None if args.k is None else [int(v) for v in args.k.split(",") if v.strip()]
+    try:
+        args.k = None if args.k is None else [int(v) for v in args.k.split(",") if v.strip()]
+    except ValueError:
+        p.error(f"--k must be comma-separated integers, got {args.k!r}")
     for name in ("seeds", "instances", "robots"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if args.label is not None and len(args.label) != len(args.checkpoint):
         p.error(f"--label needs one name per checkpoint ({len(args.checkpoint)}), got {len(args.label)}")
     return args
+
+
+def check_args(args: argparse.Namespace, cfg: EvalConfig) -> list[dict]:
+    """Everything known to fail before the envs are built (ValueError naming the flag): the courses, each
+    checkpoint, ``--out`` and this machine's memory. Returns each checkpoint's :func:`training_budget`."""
+    cfg.validate()
+    budgets = []
+    for path in args.checkpoint:
+        try:
+            budgets.append(training_budget(path))
+        except (FileNotFoundError, ValueError) as err:
+            raise ValueError(f"--checkpoint: {err}") from None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file, not a directory; pass a directory")
+    if args.device == "cpu":
+        check_eval_memory(args.robots, args.instances, args.env_stage, args.backend, available_memory_bytes())
+    return budgets
 
 
 def training_budget(path: str) -> dict:
@@ -75,12 +108,15 @@ def training_budget(path: str) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     args = parse_args(argv)
     if args.backend == "warp":
-        quiet_warp()
+        quiet_warp(args.device)
     cfg = EvalConfig(courses=args.courses, seeds=tuple(range(args.seed_base, args.seed_base + args.seeds)),
                      time_limit_s=args.time_limit, hole_fraction=args.holes,
                      attention_metrics=not args.no_attention)
-    cfg.validate()
-    policies = load_eval_policies(args.checkpoint, device=args.device, ks=args.k, labels=args.label)
+    try:
+        budgets = check_args(args, cfg)
+        policies = load_eval_policies(args.checkpoint, device=args.device, ks=args.k, labels=args.label)
+    except ValueError as err:
+        fail(PROG, str(err))
 
     from glad_rl.envs import make_env  # the env stack is heavy: import once the arguments are valid
 
@@ -90,17 +126,21 @@ def main(argv: list[str] | None = None) -> dict:
                         device=args.device, seed=seed, course_seed=seed, course_instances=args.instances,
                         episode_length_s=limit + 1.0)  # the env commands COURSE_VX[course] forward
 
-    runs = evaluate(policies, course_env, cfg)
     meta = {"argv": sys.argv if argv is None else ["recipes/eval_glad.py", *argv],
-            "checkpoints": [training_budget(path) for path in args.checkpoint],
+            "checkpoints": budgets,
             "backend": args.backend, "device": args.device,
             "robots": args.robots, "instances": args.instances, "seeds": list(cfg.seeds),
             "env_stage": args.env_stage, "hole_fraction": args.holes,
             "command_vx": {c: COURSE_VX[c] for c in cfg.courses},
             "time_limit_s": {c: cfg.time_limit_s or default_time_limit(c) for c in cfg.courses},
             "success_rule": "base x >= finish_x during the first episode, no fall / non-foot contact / "
-                            "termination before, within the time limit"}
-    paths = write_tables(runs, args.out, meta)
+                            "termination before, within the time limit",
+            "runs_total": len(cfg.courses) * len(cfg.seeds) * len(policies)}
+
+    def write(runs):  # after each course and seed: what has finished is on disk
+        return write_tables(runs, args.out, {**meta, "runs_done": len(runs)})
+
+    paths = write(evaluate(policies, course_env, cfg, on_done=write))
     print(paths["success.md"].read_text())
     if not args.no_attention:
         print(paths["attention.md"].read_text())

@@ -43,11 +43,19 @@ def _stand_policy() -> EvalPolicy:
     return EvalPolicy("stand", TensorDictModule(ZeroAction(), in_keys=["proprio"], out_keys=["action"]))
 
 
-def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path):
+def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path, monkeypatch):
     import recipes.eval_glad as recipe
 
+    written = []  # the runs on disk after each write: the tables follow the evaluation course by course
+
+    def write_tables(runs, out_dir, meta):
+        written.append((len(runs), meta["runs_done"], meta["runs_total"]))
+        return real_write(runs, out_dir, meta)
+
+    real_write = recipe.write_tables
+    monkeypatch.setattr(recipe, "write_tables", write_tables)
     out = tmp_path / "eval"
-    paths = recipe.main(["--checkpoint", checkpoint, "--robots", "2", "--instances", "2", "--seeds", "1",
+    paths = recipe.main(["--checkpoint", checkpoint, "--robots", "2", "--instances", "2", "--seeds", "2",
                          "--courses", "a", "--time-limit", "0.6", "--k", "16,187", "--env-stage", "1",
                          "--holes", "0.2",                         "--out", str(out)])
     for name in ("success.md", "attention.md", "success.csv", "attention.csv", "results.json"):
@@ -58,7 +66,8 @@ def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path):
     assert data["meta"]["time_limit_s"] == {"a": 0.6} and data["meta"]["hole_fraction"] == 0.2
     assert data["meta"]["checkpoints"][0]["encoder"] == "glad"
     assert data["meta"]["checkpoints"][0]["iteration"] == 0
-    assert [r["robots"] for r in data["runs"]] == [2, 2]
+    assert [r["robots"] for r in data["runs"]] == [2, 2, 2, 2]
+    assert written == [(2, 2, 4), (4, 4, 4), (4, 4, 4)]  # after seed 0, after seed 1, the final write
     # an untrained policy cannot walk 11 m in 0.6 s: no success, every robot's failure attributed
     for r in data["runs"]:
         assert r["successes"] == 0 and sum(r["failure_counts"].values()) == 2

@@ -214,11 +214,12 @@ def _judge(nxt: TensorDictBase, finish_x: torch.Tensor, active: torch.Tensor, su
 
 
 def evaluate(policies: Iterable[EvalPolicy], make_env: Callable[[str, int], EnvBase],
-             cfg: EvalConfig) -> list[CourseRun]:
+             cfg: EvalConfig, on_done: Callable[[list[CourseRun]], object] | None = None) -> list[CourseRun]:
     """Every policy x course x seed; ``make_env(course, seed)`` builds (or reuses) the course env.
 
     One env per (course, seed) is built and shared by all policies, so every method sees identical
-    instances and simulator randomisation (the paper's matched protocol).
+    instances and simulator randomisation (the paper's matched protocol). ``on_done(runs)`` is called with
+    the runs so far after each (course, seed), e.g. to write them.
     """
     cfg.validate()
     policies = list(policies)
@@ -240,6 +241,8 @@ def evaluate(policies: Iterable[EvalPolicy], make_env: Callable[[str, int], EnvB
                     runs.append(run)
                     bar.set_postfix(success=f"{100 * run.success_rate:.1f}%")
                 env.close()
+                if on_done is not None:
+                    on_done(runs)
     finally:
         bar.close()
     return runs

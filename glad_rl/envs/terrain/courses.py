@@ -143,6 +143,12 @@ def _course_d(canvas, x0, y_lane, rng):
 _BUILDERS = {"a": _course_a, "b": _course_b, "c": _course_c, "d": _course_d}
 
 
+def course_grid_shape(n_instances: int, resolution: float = 0.025) -> tuple[int, int]:
+    """(nx, ny) cells of the grid of ``n_instances`` course instances side by side."""
+    length = _MARGIN + START_PLATFORM + COURSE_LENGTH + FINISH_PLATFORM + _MARGIN
+    return int(round(length / resolution)) + 1, int(round(n_instances * LANE_WIDTH / resolution)) + 1
+
+
 def make_test_courses(name: str, seed: int, n_instances: int = 64,
                       resolution: float = 0.025) -> TestCourseSet:
     """``n_instances`` distinct instances of course ``name`` side by side along y (paper: 64 per seed)."""
@@ -155,9 +161,7 @@ def make_test_courses(name: str, seed: int, n_instances: int = 64,
                          f"use at most {MAX_RESOLUTION_STONES} m")
     start_x = START_PLATFORM
     finish_x = start_x + COURSE_LENGTH
-    length = _MARGIN + START_PLATFORM + COURSE_LENGTH + FINISH_PLATFORM + _MARGIN
-    nx = int(round(length / resolution)) + 1
-    ny = int(round(n_instances * LANE_WIDTH / resolution)) + 1
+    nx, ny = course_grid_shape(n_instances, resolution)
     canvas = Canvas(nx, ny, resolution, (-_MARGIN, -LANE_WIDTH / 2), fill=-PIT_DEPTH)
     footholds, params = [], []
     for k in range(n_instances):
