@@ -7,7 +7,9 @@ libraries print are made here for the recipe's own process only; importing :mod:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib.util
+import os
 import sys
 from typing import NoReturn
 
@@ -66,9 +68,33 @@ def plural(count: int, noun: str) -> str:
     return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
-def quiet_warp() -> None:
-    """Hide warp's start-up banner and its line per loaded kernel module (about 50 a run); warnings stay."""
+def quiet_warp(device: str = "cuda") -> None:
+    """Hide warp's start-up banner and its line per loaded kernel module (about 50 a run); warnings stay.
+
+    On a CPU ``device`` also say once that warp compiles its CPU kernels before the first step, and start
+    warp without its warning that no CUDA driver is found (it has nothing to tell a CPU run; a start-up
+    that fails still raises).
+    """
     import warp
 
     warp.config.quiet = True
     warp.config.log_level = warp.LOG_WARNING
+    if device.split(":")[0] == "cpu":
+        print("warp on the CPU: its kernels compile before the first step, about a minute unless an earlier "
+              "run left them in warp's kernel cache", flush=True)
+        with _native_stderr_silenced():
+            warp.init()
+
+
+@contextlib.contextmanager
+def _native_stderr_silenced():
+    """File descriptor 2 to /dev/null inside the block: what native code prints there is dropped."""
+    sys.stderr.flush()
+    saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 2)
+    try:
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)

@@ -14,14 +14,20 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, quiet_warp
+
+PROG = "eval_walk.py"
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                           formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="PPO checkpoint (.pt)")
-    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"),
+                   help="physics: cpu (MuJoCo C on threads) or warp (MuJoCo-Warp)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N")
     p.add_argument("--robots", type=int, default=64, help="robots per command")
     p.add_argument("--commands", default="0.5,1.0,1.5", help="comma-separated forward commands (m/s)")
     p.add_argument("--duration", type=float, default=10.0, help="seconds per command")
@@ -31,9 +37,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--level", type=int, default=0, help="curriculum level of every robot (--terrain layout)")
     p.add_argument("--env-stage", type=int, default=1, choices=(1, 2),
                    help="env randomisation of this training stage (1: none)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the env's draws")
     p.add_argument("--out", required=True, help="output directory")
     args = p.parse_args(argv)
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        p.error(f"--out {args.out} is a file, not a directory; pass a directory")
     try:
         args.commands = tuple(float(v) for v in args.commands.split(",") if v.strip())
     except ValueError:
@@ -43,6 +51,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.backend == "warp":
+        quiet_warp(args.device)
     from glad_rl.envs import make_env
     from glad_rl.eval.walk import WalkCheckConfig, walk_check, walk_markdown, write_walk_results
     from glad_rl.training.checkpoint import load_checkpoint

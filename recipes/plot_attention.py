@@ -16,17 +16,19 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
-from glad_rl.cli import quiet_warp
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, quiet_warp
 from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.plots import collect_panels, plot_attention
 
+PROG = "plot_attention.py"
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
 COURSE_TITLES = {"a": "course a: stones, double -> single row", "b": "course b: single row, offsets",
                  "c": "course c: random pillars", "d": "course d: sinusoidal pillars"}
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                           formatter_class=DefaultsHelpFormatter)
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--checkpoint", help="PPO checkpoint (.pt)")
     src.add_argument("--encoder", help="a freshly initialised encoder of this name instead of a checkpoint")
@@ -36,13 +38,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--stage", type=int, default=2, choices=(1, 2), help="training layout of this stage")
     p.add_argument("--level", type=int, default=9, help="curriculum level of the layout tiles (0-9)")
     p.add_argument("--steps", type=int, default=50, help="policy steps before the snapshot")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"))
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--columns", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0, help="seed of the env's draws and of a fresh encoder")
+    p.add_argument("--backend", default="cpu", choices=("cpu", "warp"),
+                   help="physics: cpu (MuJoCo C on threads) or warp (MuJoCo-Warp)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu, cuda or cuda:N")
+    p.add_argument("--columns", type=int, default=4, help="panels per row of the picture")
     p.add_argument("--out", default="attention.png",
-                   help=f"the picture file, {', '.join(PICTURE_SUFFIXES)}; its directory is created "
-                        "(default attention.png)")
+                   help=f"the picture file, {', '.join(PICTURE_SUFFIXES)}; its directory is created")
     args = p.parse_args(argv)
     if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES or Path(args.out).is_dir():
         p.error(f"--out names the picture file, ending in one of {', '.join(PICTURE_SUFFIXES)}; "
@@ -60,8 +62,8 @@ def load_module(args):
         from glad_rl.training.checkpoint import load_checkpoint
         from glad_rl.training.trained_policy import load_policy
 
-        module = load_policy(args.checkpoint, device=args.device)
         label = load_checkpoint(args.checkpoint)["encoder"]
+        module = load_policy(args.checkpoint, device=args.device)
     else:
         from glad_rl.training.build import g1_actor_critic
 
@@ -76,8 +78,11 @@ def load_module(args):
 def main(argv=None) -> str:
     args = parse_args(argv)
     if args.backend == "warp":
-        quiet_warp()
-    module, probe, label = load_module(args)
+        quiet_warp(args.device)
+    try:
+        module, probe, label = load_module(args)
+    except (FileNotFoundError, ValueError) as err:  # a missing or foreign checkpoint, a bad --k or --encoder
+        fail(PROG, str(err))
     from glad_rl.envs import make_env
     from glad_rl.envs.terrain.generators import STAGE_TYPES
 

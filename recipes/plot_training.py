@@ -17,6 +17,8 @@ from pathlib import Path
 
 import matplotlib
 
+from glad_rl.cli import OneLineErrorParser, fail
+
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
@@ -72,12 +74,16 @@ def plot_runs(run_dirs: list[Path], out: Path, metrics=DEFAULT_METRICS) -> Path:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OneLineErrorParser(prog="plot_training.py", description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="run directories (--out of ppo_glad.py)")
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated scalar names")
     args = p.parse_args(argv)
-    out = plot_runs(args.runs, args.out, tuple(args.metrics.split(",")))
+    try:
+        out = plot_runs(args.runs, args.out, tuple(args.metrics.split(",")))
+    except FileNotFoundError as err:  # a folder that is not a CSV-logged run, a metric it did not log
+        fail("plot_training.py", str(err))
     print(f"wrote {out}")
     return out
 

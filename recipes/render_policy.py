@@ -15,7 +15,6 @@ training commands are sampled.
 
 from __future__ import annotations
 
-import argparse
 import os
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import matplotlib.image  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 from torchrl.envs.utils import ExplorationType, set_exploration_type  # noqa: E402
 
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, importable  # noqa: E402
 from glad_rl.envs.render import render_rollout  # noqa: E402
 from glad_rl.training.checkpoint import load_checkpoint  # noqa: E402
 from glad_rl.training.trained_policy import load_policy  # noqa: E402
@@ -45,39 +45,62 @@ def write_video(frames: list[Path], path: Path, fps: float) -> None:
         raise ValueError(f"--video must end in .mp4 or .gif, got {path}")
 
 
+def strip_picks(num_frames: int, count: int) -> list[int]:
+    """Indices of ``count`` evenly spaced frames of ``num_frames``, first and last included; every frame
+    once where there are no more than ``count``."""
+    n = min(count, num_frames)
+    return [round(i * (num_frames - 1) / max(n - 1, 1)) for i in range(n)]
+
+
 def write_strip(frames: list[Path], path: Path, count: int, dt_s: float) -> None:
     """``count`` evenly spaced frames side by side, each titled with its time in seconds."""
-    picks = [frames[round(i * (len(frames) - 1) / max(count - 1, 1))] for i in range(min(count, len(frames)))]
+    picks = strip_picks(len(frames), count)
     fig, axes = plt.subplots(1, len(picks), figsize=(2.6 * len(picks), 2.4), squeeze=False)
-    for ax, frame in zip(axes[0], picks, strict=True):
-        ax.imshow(matplotlib.image.imread(frame))
-        ax.set_title(f"t = {frames.index(frame) * dt_s:.1f} s", fontsize=9)
+    for ax, i in zip(axes[0], picks, strict=True):
+        ax.imshow(matplotlib.image.imread(frames[i]))
+        ax.set_title(f"t = {i * dt_s:.1f} s", fontsize=9)
         ax.axis("off")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
+PROG = "render_policy.py"
+#: What writing each video format needs: (module, pip package).
+VIDEO_NEEDS = {".mp4": (("imageio", "imageio"), ("imageio_ffmpeg", "imageio-ffmpeg")),
+               ".gif": (("imageio", "imageio"), ("PIL", "Pillow"))}
+
+
 def main(argv: list[str] | None = None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--checkpoint", required=True)
+    p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0],
+                           formatter_class=DefaultsHelpFormatter)
+    p.add_argument("--checkpoint", required=True, help="PPO checkpoint (.pt)")
     p.add_argument("--terrain", default="flat", help="'flat', 'a'..'d', or 'layout' (the stage's curriculum)")
-    p.add_argument("--stage", type=int, default=1)
-    p.add_argument("--steps", type=int, default=150)
+    p.add_argument("--stage", type=int, default=1, help="training stage of the env (2: noise, pushes)")
+    p.add_argument("--steps", type=int, default=150, help="policy steps of the rollout")
     p.add_argument("--every", type=int, default=3, help="write every n-th policy step")
     p.add_argument("--strip", type=int, default=8, help="frames in strip.png")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--command", type=float, default=None, help="fixed forward command (m/s)")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--seed", type=int, default=0, help="seed of the env's draws")
+    p.add_argument("--command", type=float, default=None,
+                   help="fixed forward command (m/s); default: the training commands, sampled")
+    p.add_argument("--width", type=int, default=640, help="frame width in pixels")
+    p.add_argument("--height", type=int, default=480, help="frame height in pixels")
     p.add_argument("--video", type=Path, default=None, help="also write the frames as .mp4 or .gif")
-    p.add_argument("--out", required=True, type=Path)
+    p.add_argument("--out", required=True, type=Path, help="folder of the frames and strip.png")
     a = p.parse_args(argv)
-    if a.video is not None and a.video.suffix.lower() not in (".mp4", ".gif"):
-        p.error(f"--video must end in .mp4 or .gif, got {a.video}")
+    if a.video is not None:
+        if a.video.suffix.lower() not in VIDEO_NEEDS:
+            p.error(f"--video must end in .mp4 or .gif, got {a.video}")
+        missing = [pip for module, pip in VIDEO_NEEDS[a.video.suffix.lower()] if not importable(module)]
+        if missing:
+            fail(PROG, f"--video {a.video} needs {' and '.join(missing)}: pip install {' '.join(missing)} "
+                       "(or pip install -e '.[render]')")
     if "MUJOCO_GL" not in os.environ:
-        raise SystemExit("set MUJOCO_GL (egl or osmesa on a headless machine), e.g. MUJOCO_GL=egl python ...")
-    overrides = dict(load_checkpoint(a.checkpoint)["config"].get("env_overrides", {}))
+        fail(PROG, "set MUJOCO_GL (egl or osmesa on a headless machine), e.g. MUJOCO_GL=egl python ...")
+    try:
+        overrides = dict(load_checkpoint(a.checkpoint)["config"].get("env_overrides", {}))
+    except (FileNotFoundError, ValueError) as err:
+        fail(PROG, f"--checkpoint: {err}")
     if a.command is not None:
         overrides["fixed_command"] = (a.command, 0.0, 0.0)
     policy = load_policy(a.checkpoint)

@@ -255,10 +255,11 @@ def test_both_backends_implement_the_protocol_and_close_for_good(plane_model):
 
 @pytest.mark.parametrize("quiet", [False, True])
 def test_quiet_warp_hides_the_module_load_lines(quiet):
-    """What the recipes call for warp runs: warp prints a line per kernel module it loads (~50 a run)."""
+    """What the recipes call for warp runs: warp prints a line per kernel module it loads (~50 a run), and
+    on a machine without CUDA a driver warning; on the CPU the recipes say once that kernels compile."""
     code = ("import torch\nfrom glad_rl.cli import quiet_warp\n"
-            f"{'quiet_warp()' if quiet else ''}\n"
-            "from glad_rl.envs.backends.mjwarp import MujocoWarpBackend\n"
+            + ("quiet_warp('cpu')\n" if quiet else "")
+            + "from glad_rl.envs.backends.mjwarp import MujocoWarpBackend\n"
             "from glad_rl.envs.robots.g1 import STAND_QPOS, build_model\n"
             "b = MujocoWarpBackend(build_model(None), 1, 1, device='cpu')\n"
             "b.step(torch.tensor(STAND_QPOS[7:])[None])\nprint('stepped')\n")
@@ -267,6 +268,8 @@ def test_quiet_warp_hides_the_module_load_lines(quiet):
     loads = [line for line in text.splitlines() if line.startswith("Module ")]
     assert "stepped" in text
     assert (loads == [] and "initialized" not in text) if quiet else len(loads) > 10, text[-2000:]
+    if quiet:
+        assert "CUDA driver" not in text and text.count("warp on the CPU: its kernels compile") == 1, text
 
 
 def test_overflow_is_reported(plane_model):
