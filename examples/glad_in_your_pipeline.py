@@ -255,8 +255,10 @@ def main(argv=None) -> dict[str, float]:
             test = test_env.rollout(32, actor, break_when_any_done=False)
         actor.train()
         done = data["next", "done"]
+        ended = data["next", "episode_reward"][done]
         stats = {"iteration": i, "reward_per_step": data["next", "reward"].mean().item(),
-                 "episode_reward": data["next", "episode_reward"][done].mean().item(),  # NaN: none ended
+                 "episodes_ended": ended.numel(),
+                 **({"episode_reward": ended.mean().item()} if ended.numel() else {}),  # none: no mean
                  "loss_objective": loss["loss_objective"].item(), "loss_critic": loss["loss_critic"].item(),
                  "eval_reward_per_step": test["next", "reward"].mean().item()}
         print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in stats.items()))

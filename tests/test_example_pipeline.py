@@ -61,3 +61,4 @@ def test_example_script_runs_end_to_end():
     for name in ("loss_objective", "loss_critic", "reward_per_step", "eval_reward_per_step"):
         value = float(re.search(rf"{name}=(\S+)", lines[-1]).group(1))
         assert math.isfinite(value), name
+    assert "nan" not in out.lower()  # episode_reward appears only once an episode has ended
