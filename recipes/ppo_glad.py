@@ -119,7 +119,7 @@ def _start(args, owned: contextlib.ExitStack):
     except ValueError as err:
         fail(PROG, str(err))
     if cfg.backend == "warp":
-        quiet_warp()
+        quiet_warp(cfg.device)
     from glad_rl.training import Distributed, build_trainer, init_distributed
 
     dist = init_distributed(cfg.device) if args.distributed else Distributed()

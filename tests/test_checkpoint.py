@@ -244,7 +244,8 @@ def test_an_unreadable_last_checkpoint_names_the_newest_readable_one_beside_it(t
     (folder / "last.pt").write_bytes(path.read_bytes()[:1000])
     with pytest.raises(ValueError) as err:
         load_checkpoint(folder / "last.pt")
-    assert str(err.value).endswith(f"; the newest readable checkpoint beside it is '{folder / 'iter_000001.pt'}'")
+    intact = folder / "iter_000001.pt"
+    assert str(err.value).endswith(f"; the newest readable checkpoint beside it is '{intact}'")
     assert "beside it" not in _load_error(folder / "iter_000002.pt")
 
 

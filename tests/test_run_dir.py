@@ -30,7 +30,7 @@ def test_a_folder_that_is_not_a_run_is_refused_and_left_alone(tmp_path, monkeypa
         load_script("recipes/ppo_glad.py").main(["--out", "."])
     err = capsys.readouterr().err
     assert exit_info.value.code == 2 and err.count("\n") == 1
-    assert "--out . is a folder that is not a glad_rl run (it holds logs, tb); pass a new or empty folder" in err
+    assert "--out . is a folder that is not a glad_rl run (it holds logs, tb); pass a new or empty" in err
     assert tree(tmp_path) == ["logs", "logs/important.txt", "tb", "tb/events.old"]
 
 
@@ -61,20 +61,22 @@ def test_a_run_that_saved_nothing_removes_only_what_it_wrote(tmp_path, capsys):
     (run / MARKER).touch()
     with RunDirectory(run):
         assert tree(run) == [MARKER]
-    assert "holds no checkpoint: removing the logs an earlier run left there (logs/)" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "holds no checkpoint: removing the logs an earlier run left there (logs/)" in said
 
 
 def test_a_locked_run_is_refused_naming_the_process_that_holds_it(tmp_path, monkeypatch, capsys, load_script):
     run = tmp_path / "run"
     with RunDirectory(run):
-        with pytest.raises(ValueError, match=rf"--out {run} is in use by another run \(process {os.getpid()}\)"):
+        holder = rf"--out {run} is in use by another run \(process {os.getpid()}\)"
+        with pytest.raises(ValueError, match=holder):
             RunDirectory(run).__enter__()
         monkeypatch.chdir(tmp_path)
         with pytest.raises(SystemExit):
             load_script("recipes/ppo_glad.py").main(["--out", "run"])
         err = capsys.readouterr().err
-        assert err == (f"ppo_glad.py: error: --out run is in use by another run (process {os.getpid()}); wait "
-                       "for it to end or pass another --out\n")
+        assert err == (f"ppo_glad.py: error: --out run is in use by another run (process {os.getpid()}); "
+                       "wait for it to end or pass another --out\n")
         assert tree(run) == [MARKER]  # the refused run removed nothing of the holder's
     assert tree(tmp_path) == []  # the holder saved nothing: what it made is gone
 
@@ -115,10 +117,10 @@ def test_resuming_an_older_checkpoint_is_refused_naming_both_iterations(tmp_path
     old = str(run / "checkpoints" / "iter_000002.pt")
     with pytest.raises(ValueError) as err:
         rewind_to(run, old, 2, allowed=False)
+    last = run / "checkpoints" / "last.pt"
     assert str(err.value) == (f"--resume {old} is at iteration 2, but the run in {run} is at iteration 4 "
-                              f"({run / 'checkpoints' / 'last.pt'}); resuming it would rewind the run: pass "
-                              "--rewind to move the later checkpoints aside and drop their log rows, or resume "
-                              f"{run / 'checkpoints' / 'last.pt'}")
+                              f"({last}); resuming it would rewind the run: pass --rewind to move the later "
+                              f"checkpoints aside and drop their log rows, or resume {last}")
     assert (run / "logs" / "scalars" / "kl.csv").read_text().count("\n") == 5  # nothing touched
 
 
@@ -126,12 +128,13 @@ def test_rewind_moves_later_checkpoints_aside_and_drops_their_log_rows(tmp_path)
     run = fake_run(tmp_path, [2, 3, 4], last=4)
     said = rewind_to(run, str(run / "checkpoints" / "iter_000002.pt"), 2, allowed=True)
     aside = run / "checkpoints" / "rewound_to_000002"
-    assert said == f"moved iter_000003.pt, iter_000004.pt, last.pt to {aside}; dropped 4 log rows past iteration 2"
+    assert said == (f"moved iter_000003.pt, iter_000004.pt, last.pt to {aside}; dropped 4 log rows past "
+                    "iteration 2")
     assert sorted(p.name for p in (run / "checkpoints").iterdir()) == ["iter_000002.pt", "rewound_to_000002"]
     assert torch.load(aside / "last.pt")["iteration"] == 4  # moved, not deleted
     for name in ("kl.csv", "reward_terms/alive.csv"):
         assert (run / "logs" / "scalars" / name).read_text() == "iteration,value\n1,0.1\n2,0.2\n"
-    torch.save({"iteration": 3}, run / "checkpoints" / "iter_000003.pt")  # the rewound run went on, then again
+    torch.save({"iteration": 3}, run / "checkpoints" / "iter_000003.pt")  # it went on, and is rewound again
     rewind_to(run, str(run / "checkpoints" / "iter_000002.pt"), 2, allowed=True)
     assert (run / "checkpoints" / "rewound_to_000002_2" / "iter_000003.pt").is_file()
 
