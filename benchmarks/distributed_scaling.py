@@ -9,7 +9,7 @@ of the iteration time (collect / update / total, s) and of the env steps per sec
 Speed-up = steps/s over the first rank count's; efficiency = speed-up x first count / N. Rank counts
 above the host's GPU count are skipped on CUDA. The environment is passed through (only
 ``OMP_NUM_THREADS`` defaults to 1, as torchrun does for N > 1), so NCCL's variables (e.g.
-``NCCL_NVLS_ENABLE=0`` on the lent machines) hold in every rank. Writes
+``NCCL_NVLS_ENABLE=0`` where NVLink multicast must stay off) hold in every rank. Writes
 ``scaling.json``.
 
 CPU smoke check (gloo; a functional check, not a scaling measurement):

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The training-throughput figures of docs/BENCHMARKS.md in one unattended device call (planned for under
+# The training-throughput figures of docs/BENCHMARKS.md in one unattended run on a CUDA machine (under
 # 10 minutes with warp's kernel compile; every stage has its own time limit, so a stage cut short leaves
 # the others, and the summary takes what is there):
 #   bash benchmarks/gpu_suite.sh OUT_DIR [SUMMARY_JSON]

@@ -1,4 +1,4 @@
-"""Single-robot latency of the exported policy (issue 8): median and p99 over ``--calls`` calls.
+"""Single-robot latency of the exported policy: median and p99 over ``--calls`` calls.
 
 Usage (CPU, one core):   python benchmarks/inference.py --out bench_inference
 GPU machine:             python benchmarks/inference.py --device cuda --out bench_inference

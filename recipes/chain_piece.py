@@ -1,9 +1,10 @@
-"""Fold one piece of a training chain (a device call of ``recipes/train_on_device.sh``) into the repository.
+"""Fold one piece of a training chain (one time-limited GPU job of ``recipes/train_on_device.sh``) into the
+repository.
 
     python recipes/chain_piece.py --name walk_flat --piece OUT_DIR --card "NVIDIA H100 80GB HBM3" \\
         --command "RESUME_FROM=checkpoints/wip/walk_flat.pt bash recipes/train_on_device.sh ..."
 
-``OUT_DIR`` holds what the call brought back: ``last.pt`` (the full resumable checkpoint) and ``logs.tgz``
+``OUT_DIR`` holds what the piece brought back: ``last.pt`` (the full resumable checkpoint) and ``logs.tgz``
 (the run's CSV scalars). Writes, under ``checkpoints/wip/``:
 
 - ``<name>.pt``: the checkpoint, optimiser included (refused over 8 MB);
@@ -13,7 +14,7 @@
 - ``<name>_curves.csv``: the chain's training curves, one row per iteration (a piece's rows replace any
   it repeats);
 
-and the plot of those curves, ``docs/img/<name>_chain.png``. The next device call resumes the chain with
+and the plot of those curves, ``docs/img/<name>_chain.png``. The next piece resumes the chain with
 ``RESUME_FROM=checkpoints/wip/<name>.pt``.
 """
 
@@ -101,8 +102,8 @@ def plot_curves(rows: list[dict[str, float]], out: Path, title: str) -> Path:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--name", required=True, help="chain name, e.g. walk_flat")
-    p.add_argument("--piece", required=True, type=Path, help="directory with the call's last.pt and logs.tgz")
-    p.add_argument("--command", required=True, help="the device command of this piece")
+    p.add_argument("--piece", required=True, type=Path, help="folder of the piece's last.pt and logs.tgz")
+    p.add_argument("--command", required=True, help="the command of this piece")
     p.add_argument("--card", required=True, help="the accelerator it ran on")
     p.add_argument("--wip", type=Path, default=ROOT / "checkpoints" / "wip", help="chain directory")
     p.add_argument("--plot", type=Path, default=None, help="curves PNG (default docs/img/<name>_chain.png)")

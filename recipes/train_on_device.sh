@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# One unattended device call of a training run that spans calls (each at most 10 minutes): train until the
-# time budget, keep the run on the machine for the next call, and bring the latest checkpoint, the logs and
-# the training curves back under $OUT.
+# One piece of a training run that spans several time-limited GPU jobs (preemptible or time-boxed, e.g.
+# 10 minutes each): train until SECONDS, keep the run on the machine for the next piece, and copy the
+# latest checkpoint, the logs and the training curves to $OUT.
 #
 #   bash recipes/train_on_device.sh RUN_DIR SECONDS [ppo_glad.py flags of a fresh run ...]
 #

@@ -18,7 +18,7 @@ from glad_rl.envs.terrain import HeightGrid, terrain_type
 from glad_rl.modules import ENCODERS, fill_map_holes, inject_map_holes
 from glad_rl.training import PPOConfig, build_trainer, load_policy, save_checkpoint, small_demo_config
 
-TOL = 1e-4  # the bound on |ONNX - PyTorch|
+TOL = 1e-4  # the required bound on |ONNX - PyTorch|
 CLIP = 3.0  # the env's default action_clip
 
 

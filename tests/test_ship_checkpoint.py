@@ -52,7 +52,7 @@ def test_a_non_checkpoint_is_refused(tmp_path, load_script, capsys):
 
 
 def _piece(tmp_path, run_dir, ckpt, name):
-    """A device call's return: last.pt and logs.tgz (as recipes/train_on_device.sh writes them)."""
+    """What one piece brings back: last.pt and logs.tgz (as recipes/train_on_device.sh writes them)."""
     import shutil
     import tarfile
 

@@ -11,7 +11,7 @@ BatchNorm running statistics (:meth:`Distributed.global_batch_norm`) and the log
 
 :class:`Distributed` with its defaults is the single-process case: every collective is a no-op, so
 the trainer has one code path. NCCL serves CUDA tensors, gloo the CPU. NCCL's own environment
-(e.g. ``NCCL_NVLS_ENABLE=0``, which the lent multi-GPU machines set) is read by NCCL and never
+(e.g. ``NCCL_NVLS_ENABLE=0``, which some multi-GPU hosts need) is read by NCCL and never
 changed here.
 """
 
