@@ -11,10 +11,12 @@
 # The run is stopped with SIGINT at SECONDS, which makes the trainer write its checkpoint. A fresh run
 # that dies before its first checkpoint (e.g. torch.compile failing on the device's torch) is started once
 # more with the time left, without --compile and --amp.
-# $OUT gets: last.pt, logs.tgz (the CSV scalars and train.log), curves.png.
+# $OUT gets: last.pt, logs.tgz (the CSV scalars and train.log), train.log, curves.png. The log stays out of
+# RUN_DIR, which holds only what the recipe writes (it refuses a folder that is not one of its runs).
 set -u
 run=${1:?usage: train_on_device.sh RUN_DIR SECONDS [flags ...]}; secs=${2:?seconds}; shift 2
 out=${OUT:-/tmp/out}
+log="$out/train.log"
 mkdir -p "$out" "$run"
 if [ "$secs" -lt 60 ]; then echo "train_on_device.sh: only $secs s left, not starting"; exit 0; fi
 start=$(date +%s)
@@ -24,10 +26,10 @@ train() {  # train SECONDS ARGS...: the recipe under a SIGINT deadline; warp's p
   local t=$1; shift
   set -o pipefail
   timeout -s INT -k 60 "$t" python recipes/ppo_glad.py "$@" 2>&1 \
-    | grep --line-buffered -v -E "^Module .* (load on device|took)" | tee -a "$run/train.log"
+    | grep --line-buffered -v -E "^Module .* (load on device|took)" | tee -a "$log"
   local rc=$?
   set +o pipefail
-  echo "ppo_glad.py exited with $rc after $(( $(date +%s) - start )) s" | tee -a "$run/train.log"
+  echo "ppo_glad.py exited with $rc after $(( $(date +%s) - start )) s" | tee -a "$log"
 }
 
 ckpt="$run/checkpoints/last.pt"
@@ -46,13 +48,13 @@ else
       if [ $skip = 1 ]; then skip=0; continue; fi
       case "$a" in --compile|--amp) skip=1 ;; *) safe+=("$a") ;; esac
     done
-    echo "no checkpoint after the first attempt: starting again without --compile / --amp" | tee -a "$run/train.log"
+    echo "no checkpoint after the first attempt: starting again without --compile / --amp" | tee -a "$log"
     train "$(left)" "${safe[@]}" --out "$run" --no-progress
   fi
 fi
 
 kill $copier 2>/dev/null
 [ -f "$ckpt" ] && cp "$ckpt" "$out/last.pt"
-tar czf "$out/logs.tgz" -C "$run" logs train.log 2>/dev/null
+tar czf "$out/logs.tgz" -C "$run" logs -C "$out" train.log 2>/dev/null
 python recipes/plot_training.py "$run" --out "$out/curves.png" >/dev/null 2>&1 || true
-tail -n 3 "$run/train.log"
+tail -n 3 "$log"
