@@ -26,7 +26,7 @@ from glad_rl.training import (
     small_demo_config,
 )
 
-TOL = 1e-4  # the bound on |ONNX - PyTorch|
+TOL = 1e-4  # the required bound on |ONNX - PyTorch|
 CLIP = 3.0  # the env's default action_clip
 
 

@@ -14,6 +14,7 @@ import torch
 from glad_rl.envs.config import RewardConfig, make_config
 from glad_rl.modules import ENCODERS
 from glad_rl.training import PPOConfig, build_trainer, load_checkpoint, small_demo_config
+from glad_rl.training.run_dir import MARKER
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -257,8 +258,10 @@ def test_recipe_that_fails_before_its_first_checkpoint_leaves_nothing_behind(tmp
         recipe.main(argv)
     assert list(tmp_path.iterdir()) == []
     monkeypatch.undo()
-    # A run killed outright (SIGKILL) leaves its logs: the next run in that --out removes them and starts.
+    # A run killed outright (SIGKILL) leaves its marked directory and logs: the next run in that --out
+    # removes them and starts.
     (out / "logs" / "scalars").mkdir(parents=True)
+    (out / MARKER).write_text("glad_rl run directory\npid 1\n")
     (out / "logs" / "scalars" / "kl.csv").write_text("iteration,value\n1,0.5\n2,0.5\n")
     assert recipe.main([*TINY_FLAGS, "--iterations", "1", "--out", str(out)]) == "done"
     said = capsys.readouterr().out
@@ -382,3 +385,24 @@ def test_the_update_logs_the_learning_rates_its_minibatches_used(tmp_path):
         else:
             assert m["lr_min"] == m["lr_mean"] == m["lr_max"] == m["lr"] == ppo.lr
         trainer.env.close()
+
+
+def test_ctrl_c_that_an_import_turns_into_an_import_error_is_one_line(tmp_path):
+    """MuJoCo's start-up turns a Ctrl-C that lands in it into ``ImportError: initialization failed``: still
+    one line, exit status 130, nothing left in --out."""
+    code = ("import os, runpy, signal, sys, time\n"
+            "class MujocoLikeInit:\n"
+            "    def find_spec(self, name, path=None, target=None):\n"
+            "        if name == 'torchrl':\n"
+            "            try:\n"
+            "                os.kill(os.getpid(), signal.SIGINT)\n"
+            "                time.sleep(5)\n"
+            "            except KeyboardInterrupt:\n"
+            "                raise ImportError('initialization failed') from None\n"
+            "sys.meta_path.insert(0, MujocoLikeInit())\n"
+            f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
+            f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 130, proc.stderr
+    assert proc.stderr == "ppo_glad.py: interrupted before training started: nothing saved\n"
+    assert list(tmp_path.iterdir()) == []
