@@ -126,7 +126,7 @@ def _help(main) -> str:
 @pytest.mark.parametrize("script,defaults", [
     ("recipes/eval_walk.py", {"--backend": "cpu", "--device": "cpu", "--robots": "64", "--seed": "0",
                               "--commands": "0.5,1.0,1.5", "--env-stage": "1"}),
-    ("recipes/render_policy.py", {"--terrain": "flat", "--stage": "1", "--steps": "150", "--every": "3",
+    ("recipes/render_policy.py", {"--terrain": "flat", "--steps": "150", "--every": "3",
                                   "--strip": "8", "--seed": "0", "--width": "640", "--height": "480"}),
 ])
 def test_help_shows_the_defaults(load_script, script, defaults):
