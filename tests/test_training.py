@@ -355,17 +355,22 @@ def test_sigint_stops_the_recipe_even_when_inherited_as_ignored(tmp_path):
     assert load_checkpoint(tmp_path / "checkpoints" / "last.pt")["iteration"] >= 9
 
 
+def _start_recipe_with_import_hook(tmp_path, hook: str) -> subprocess.CompletedProcess:
+    """``recipes/ppo_glad.py --out tmp_path/run`` in a fresh interpreter after ``hook`` (source run first,
+    with ``os``, ``signal``, ``sys`` and ``time`` imported: e.g. an import finder that interrupts)."""
+    code = ("import os, runpy, signal, sys, time\n" + hook
+            + f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
+            + f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
 def test_ctrl_c_while_the_recipe_imports_is_one_line(tmp_path):
     """Ctrl-C lands while the recipe's modules import: one line, exit status 130, nothing written."""
-    code = ("import runpy, sys\n"
-            "class Interrupt:\n"
-            "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name == 'glad_rl.modules':\n"
-            "            raise KeyboardInterrupt\n"
-            "sys.meta_path.insert(0, Interrupt())\n"
-            f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
-            f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    proc = _start_recipe_with_import_hook(tmp_path, "class Interrupt:\n"
+                                                    "    def find_spec(self, name, path=None, target=None):\n"
+                                                    "        if name == 'glad_rl.modules':\n"
+                                                    "            raise KeyboardInterrupt\n"
+                                                    "sys.meta_path.insert(0, Interrupt())\n")
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "ppo_glad.py: interrupted while starting: nothing saved\n" and proc.stdout == ""
     assert list(tmp_path.iterdir()) == []
@@ -390,19 +395,16 @@ def test_the_update_logs_the_learning_rates_its_minibatches_used(tmp_path):
 def test_ctrl_c_that_an_import_turns_into_an_import_error_is_one_line(tmp_path):
     """MuJoCo's start-up turns a Ctrl-C that lands in it into ``ImportError: initialization failed``: still
     one line, exit status 130, nothing left in --out."""
-    code = ("import os, runpy, signal, sys, time\n"
-            "class MujocoLikeInit:\n"
-            "    def find_spec(self, name, path=None, target=None):\n"
-            "        if name == 'torchrl':\n"
-            "            try:\n"
-            "                os.kill(os.getpid(), signal.SIGINT)\n"
-            "                time.sleep(5)\n"
-            "            except KeyboardInterrupt:\n"
-            "                raise ImportError('initialization failed') from None\n"
-            "sys.meta_path.insert(0, MujocoLikeInit())\n"
-            f"sys.argv = ['ppo_glad.py', '--out', {str(tmp_path / 'run')!r}]\n"
-            f"runpy.run_path({str(RECIPE)!r}, run_name='__main__')\n")
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    proc = _start_recipe_with_import_hook(tmp_path, "class MujocoLikeInit:\n"
+                                                    "    def find_spec(self, name, path=None, target=None):\n"
+                                                    "        if name == 'torchrl':\n"
+                                                    "            try:\n"
+                                                    "                os.kill(os.getpid(), signal.SIGINT)\n"
+                                                    "                time.sleep(5)\n"
+                                                    "            except KeyboardInterrupt:\n"
+                                                    "                raise ImportError('initialization "
+                                                    "failed') from None\n"
+                                                    "sys.meta_path.insert(0, MujocoLikeInit())\n")
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "ppo_glad.py: interrupted before training started: nothing saved\n"
     assert list(tmp_path.iterdir()) == []
