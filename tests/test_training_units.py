@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from torchrl.objectives import KLAdaptiveLR
 
-from glad_rl.training import AdaptiveKLSchedule, PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
+from glad_rl.training import PPOConfig, RunningObsNorm, TrainConfig, gaussian_kl
 from glad_rl.training.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -42,17 +43,20 @@ def test_normalizer_rejects_bad_keys():
         RunningObsNorm(["a"], ["a"], [(1,)])
 
 
-def test_adaptive_lr_follows_rsl_rl_rule():
+def test_adaptive_lr_keeps_the_hand_written_schedules_trajectory():
+    """torchrl's KLAdaptiveLR (the trainer's schedule) on a fixed KL sequence gives the learning rates the
+    schedule written here before gave (captured from it): / 1.5 above 2 target, * 1.5 below target / 2 (but
+    above 0), the band's edges and a KL of 0 leave it, clamped to [lr_min, lr_max]."""
     opt = torch.optim.Adam([torch.nn.Parameter(torch.zeros(1))], lr=1e-3)
-    sched = AdaptiveKLSchedule(opt, desired_kl=0.01, lr_min=1e-5, lr_max=1e-2)
-    assert sched.step(0.05) == pytest.approx(1e-3 / 1.5)  # kl > 2 target: down
-    assert sched.step(0.01) == pytest.approx(1e-3 / 1.5)  # within band: unchanged
-    assert sched.step(0.001) == pytest.approx(1e-3)  # kl < target / 2: up
-    for _ in range(50):
-        sched.step(1.0)
-    assert sched.lr == pytest.approx(1e-5)  # clamped
-    with pytest.raises(ValueError, match="desired_kl"):
-        AdaptiveKLSchedule(opt, desired_kl=0.0, lr_min=1e-5, lr_max=1e-2)
+    p = PPOConfig(lr=1e-3, desired_kl=0.01, lr_min=5e-4, lr_max=2e-3)
+    sched = KLAdaptiveLR(opt, p.desired_kl, min_lr=p.lr_min, max_lr=p.lr_max)
+    kls = [0.05, 0.01, 0.03, 0.0, 0.02, 0.005, 0.001, 0.001, 0.001, 0.001, 0.0201, 0.0049]
+    lrs = []
+    for kl in kls:
+        sched.step(kl)
+        lrs.append(opt.param_groups[0]["lr"])
+    assert lrs == pytest.approx([1e-3 / 1.5, 1e-3 / 1.5, 5e-4, 5e-4, 5e-4, 5e-4, 7.5e-4, 1.125e-3, 1.6875e-3,
+                                 2e-3, 2e-3 / 1.5, 2e-3], rel=1e-12)
 
 
 def test_gaussian_kl_is_exact():

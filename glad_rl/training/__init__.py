@@ -7,7 +7,7 @@ reads, imports without torch.
 from glad_rl._lazy import lazy_exports
 
 _WHERE = {
-    "AdaptiveKLSchedule": "adaptive_lr", "gaussian_kl": "adaptive_lr",
+    "gaussian_kl": "kl",
     "NORM_KEYS": "build", "build_trainer": "build", "g1_actor_critic": "build", "make_logger": "build",
     "make_training_env": "build",
     "load_checkpoint": "checkpoint", "save_checkpoint": "checkpoint",

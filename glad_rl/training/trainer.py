@@ -3,9 +3,9 @@ state in and out (:meth:`PPOTrainer.state_dict` / :meth:`PPOTrainer.load_state_d
 :mod:`.checkpoint`.
 
 torchrl pieces: :class:`~torchrl.objectives.ClipPPOLoss` (objective, clipped value loss,
-entropy bonus), :class:`~torchrl.objectives.value.GAE` (advantages / value targets), torchrl
-loggers. Hand-written, each for a stated reason: the KL-adaptive learning rate
-(:mod:`.adaptive_lr`, not in torchrl), the frozen-per-iteration observation normaliser
+entropy bonus), :class:`~torchrl.objectives.value.GAE` (advantages / value targets),
+:class:`~torchrl.objectives.KLAdaptiveLR` (rsl_rl's schedule, fed the exact Gaussian KL of :mod:`.kl`),
+torchrl loggers. Hand-written, each for a stated reason: the frozen-per-iteration observation normaliser
 (:mod:`.normalizer`) and the lean collector (:mod:`glad_rl.collectors.rollout`).
 """
 
@@ -21,12 +21,11 @@ from tensordict import TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.envs import EnvBase, TransformedEnv
-from torchrl.objectives import ClipPPOLoss
+from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
 from glad_rl.collectors import make_collector
 from glad_rl.modules import compile_networks, replay_gumbel_noise, set_autocast, update_batchnorm_stats
-from glad_rl.training.adaptive_lr import AdaptiveKLSchedule, gaussian_kl
 from glad_rl.training.checkpoint import (
     extra_states,
     last_checkpoint_path,
@@ -35,6 +34,7 @@ from glad_rl.training.checkpoint import (
 )
 from glad_rl.training.config import TrainConfig
 from glad_rl.training.distributed import Distributed
+from glad_rl.training.kl import gaussian_kl
 from glad_rl.training.metrics import EpisodeTracker, rollout_metrics
 from glad_rl.training.normalizer import RunningObsNorm
 
@@ -108,7 +108,7 @@ class PPOTrainer:
         # Actor and critic share the terrain encoder: deduplicate so each parameter is stepped once.
         params = list({id(q): q for q in [*actor.parameters(), *critic.parameters()]}.values())
         self.optimizer = torch.optim.Adam(params, lr=p.lr)
-        self.lr_schedule = AdaptiveKLSchedule(self.optimizer, p.desired_kl, p.lr_min, p.lr_max)
+        self.lr_schedule = KLAdaptiveLR(self.optimizer, p.desired_kl, min_lr=p.lr_min, max_lr=p.lr_max)
         # GAE needs the next step's critic inputs only: the lean collector drops the next step's actor
         # observations.
         obs_keys = env.observation_spec.keys(True)
@@ -176,14 +176,14 @@ class PPOTrainer:
                 kl = gaussian_kl(mb.get(self._dist_keys["loc"]), mb.get(self._dist_keys["scale"]),
                                  self.loss.last_dist).detach()
                 # One collective and one host sync per minibatch: the mean KL over ranks (so every rank
-                # adapts the lr alike) and whether any rank's loss is non-finite (so all stop together).
-                nonfinite = (~torch.isfinite(total.detach())).to(kl.dtype)
+                # adapts the lr alike) and whether any rank's loss or KL is non-finite (so all stop together).
+                nonfinite = (~(torch.isfinite(total.detach()) & torch.isfinite(kl))).to(kl.dtype)
                 kl_sum, bad = self.dist.sum_(torch.stack([kl, nonfinite])).tolist()
                 kl = kl_sum / self.dist.world_size
                 if bad > 0:
                     losses = {k: float(v.detach()) for k, v in out.items() if k.startswith("loss")}
-                    raise NonFiniteError(f"non-finite loss at iteration {self.iteration} "
-                                         f"(rank {self.dist.rank}'s losses: {losses})")
+                    raise NonFiniteError(f"non-finite loss or KL at iteration {self.iteration} "
+                                         f"(rank {self.dist.rank}'s losses: {losses}, KL {kl})")
                 self.optimizer.zero_grad(set_to_none=True)
                 total.backward()
                 params = self.optimizer.param_groups[0]["params"]
@@ -201,7 +201,7 @@ class PPOTrainer:
         means = self.dist.sum_(torch.stack([sums[k] for k in keys])) / self.dist.world_size
         stats = dict(zip(keys, (means / steps).tolist(), strict=True))
         stats["kl"] = sums["kl"] / steps
-        stats["lr"] = self.lr_schedule.lr
+        stats["lr"] = self.optimizer.param_groups[0]["lr"]
         return stats
 
     def train_iteration(self) -> dict[str, float]:
