@@ -73,7 +73,8 @@ def test_api_doc_command_lines_parse(load_script):
 def test_readme_install_gets_the_cpu_wheel_and_names_the_gpu_line():
     """Plain ``pip install torch`` on Linux resolves to the CUDA build (several GB of CUDA wheels)."""
     readme = (ROOT / "README.md").read_text()
-    ci_pin = re.search(r"pip install -q (torch==\S+)", (ROOT / ".ci" / "run").read_text()).group(1)
+    ci_pin = re.search(r"pip install -q (?:-c constraints\.txt )?(torch==\S+)",
+                       (ROOT / ".ci" / "run").read_text()).group(1)
     setup = readme[readme.index("## Set up"):readme.index("## Test")]
     assert f"pip install {ci_pin} --index-url https://download.pytorch.org/whl/cpu" in setup
     assert f"`pip install {ci_pin}` (the CUDA build)" in setup
