@@ -10,27 +10,28 @@ Writes the numbers as JSON to ``--out`` (when given), prints one line, and exits
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path
 
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail
+
+PROG = "eval_stand.py"
+
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0],
+                           formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", required=True, help="PPO checkpoint (.pt)")
-    p.add_argument("--robots", type=int, default=16)
+    p.add_argument("--robots", type=int, default=16, help="robots on flat ground")
     p.add_argument("--duration", type=float, default=10.0, help="seconds")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the env's draws")
     p.add_argument("--out", default=None, help="JSON file to write (refused if it exists)")
     args = p.parse_args(argv)
     if args.out is not None and Path(args.out).exists():
-        print(f"error: --out {args.out} exists; pick a new file", file=sys.stderr)
-        return 2
+        fail(PROG, f"--out {args.out} exists; pick a new file")
     if not Path(args.checkpoint).is_file():
-        print(f"error: --checkpoint {args.checkpoint}: no such file", file=sys.stderr)
-        return 2
+        fail(PROG, f"--checkpoint {args.checkpoint}: no such file")
     from glad_rl.eval.stand import StandCheckConfig, stand_check
 
     cfg = StandCheckConfig(num_robots=args.robots, duration_s=args.duration, seed=args.seed)
@@ -38,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg.validate()
         result = stand_check(args.checkpoint, cfg)
     except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        fail(PROG, str(err))
     print(result.summary())
     if args.out is not None:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -59,3 +59,18 @@ def test_thresholds(fallen, height, drift, passed):
 def test_bad_config_is_refused():
     with pytest.raises(ValueError, match="num_robots must be >= 1, got 0"):
         StandCheckConfig(num_robots=0).validate()
+
+
+def test_the_recipe_refuses_bad_input_in_one_line_before_any_work(load_script, tmp_path, capsys):
+    recipe = load_script("recipes/eval_stand.py")
+    taken = tmp_path / "stand.json"
+    taken.write_text("{}")
+    missing = tmp_path / "none.pt"
+    for argv, message in (
+            (["--checkpoint", str(missing)], f"--checkpoint {missing}: no such file"),
+            (["--checkpoint", str(taken), "--out", str(taken)], f"--out {taken} exists; pick a new file")):
+        with pytest.raises(SystemExit) as exit_info:
+            recipe.main(argv)
+        assert exit_info.value.code == 2
+        assert capsys.readouterr().err == f"eval_stand.py: error: {message}\n"
+    assert taken.read_text() == "{}"
