@@ -105,6 +105,7 @@ def test_flat_map_is_minus_base_height_and_grid_layout():
         xs = torch.arange(33) * 0.05 - 0.8 + 0.2
         ys = torch.arange(21) * 0.05 - 0.5
         assert torch.allclose(m[0, :, 0, 0], xs, atol=1e-6) and torch.allclose(m[0, 0, :, 1], ys, atol=1e-6)
+    assert torch.equal(td["base_height"], td["base_pos_w"][:, 2])  # the plane is z = 0
 
 
 def test_step_shows_in_map_where_heightgrid_has_it():
@@ -129,6 +130,7 @@ def test_step_shows_in_map_where_heightgrid_has_it():
     assert on_step.any() and off_step.any()
     assert torch.allclose(m[..., 2][on_step], 0.1 - base[2], atol=1e-4)
     assert torch.allclose(m[..., 2][off_step], -base[2], atol=1e-4)
+    assert torch.allclose(td["base_height"][0], base[2] - grid.sample(base[None, :2])[0], atol=1e-6)
 
 
 @pytest.mark.parametrize("kw", [dict(layout_split="tiles"),

@@ -49,12 +49,13 @@ class G1LocomotionEnv(EnvBase):
     pose 29, joint velocities 29, previous action 29; ``height_map`` (N, 33, 21, 3); ``critic_proprio``
     (N, 99) = base linear velocity (base frame) 3 + the noiseless 96; ``critic_height_map`` noiseless.
     Info keys: ``("reward_terms", name)`` (N, 1) weighted per-term rewards; ``terrain_level`` (N,) int64;
-    ``base_pos_w`` (N, 3); ``base_yaw`` (N,) rad, the heading the map is aligned with; ``foot_pos_w``
-    (N, 2, 3) left, right; ``foot_contact``/``touchdown`` (N, 2)
-    bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool; ``command`` (N, 3); ``command_vx_max``
-    (N,) m/s, the top of the vx range now (the command-range curriculum); ``episode_distance`` (N,) m walked
-    (xy) since spawn; ``commanded_distance`` (N,) m the command asked. ``terminated``: falls and diverged
-    worlds; ``truncated``: the time limit and leaving the layout (``TerminationConfig``).
+    ``base_pos_w`` (N, 3); ``base_height`` (N,) m, the pelvis above the terrain under it; ``base_yaw`` (N,)
+    rad, the heading the map is aligned with; ``foot_pos_w`` (N, 2, 3) left, right;
+    ``foot_contact``/``touchdown`` (N, 2) bool; ``undesired_contact``, ``fell``, ``nan_reset`` (N, 1) bool;
+    ``command`` (N, 3); ``command_vx_max`` (N,) m/s, the top of the vx range now (the command-range
+    curriculum); ``episode_distance`` (N,) m walked (xy) since spawn; ``commanded_distance`` (N,) m the
+    command asked. ``terminated``: falls and diverged worlds; ``truncated``: the time limit and leaving the
+    layout (``TerminationConfig``).
     On reset, a ``terrain_level`` (N,) entry in the input (e.g. from ``TerrainCurriculum``) sets the
     level of the envs being reset.
 
@@ -136,6 +137,7 @@ class G1LocomotionEnv(EnvBase):
                                       device=dev),
              "base_pos_w": Unbounded((n, 3), device=dev),
              "base_yaw": Unbounded(bshape, device=dev),
+             "base_height": Unbounded(bshape, device=dev),
              "foot_pos_w": Unbounded((n, 2, 3), device=dev),
              "foot_contact": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
              "touchdown": Categorical(2, shape=(n, 2), dtype=torch.bool, device=dev),
@@ -198,6 +200,7 @@ class G1LocomotionEnv(EnvBase):
         self_contact = sens[:, lay.self_contact]
         return {
             "base_pos_w": qpos[:, :3], "quat": quat, "yaw": yaw_from_quat(quat),
+            "base_height": qpos[:, 2] - self.scene.sampler.sample(qpos[:, :2]),
             "lin_vel_b": quat_rotate_inverse(quat, qvel[:, :3]), "ang_vel_b": qvel[:, 3:6],
             "gravity_b": gravity_in_base(quat),
             "q": qpos[:, 7:], "qd": qvel[:, 6:],
@@ -395,7 +398,7 @@ class G1LocomotionEnv(EnvBase):
         base = s["base_pos_w"]
         self.episode_step = self.episode_step + 1
         fell, timed_out = episode_ends(TerminationInputs(
-            gravity_b=s["gravity_b"], base_height=base[:, 2] - self.scene.sampler.sample(base[:, :2]),
+            gravity_b=s["gravity_b"], base_height=s["base_height"],
             fatal_contact=s["fatal_contact"], base_xy_w=base[:, :2], episode_step=self.episode_step,
             max_episode_steps=self.max_episode_steps, bounds=self.scene.bounds), tc)
         fell = fell & ~bad
@@ -449,6 +452,7 @@ class G1LocomotionEnv(EnvBase):
             # Copies: on the warp backend these would be views of simulator memory, changing under a
             # caller who keeps the tensordict.
             "terrain_level": self.levels.clone(), "base_pos_w": s["base_pos_w"].clone(), "base_yaw": s["yaw"],
+            "base_height": s["base_height"],
             "foot_pos_w": s["foot_pos_w"].clone(),
             "foot_contact": s["contact"], "touchdown": touchdown,
             "undesired_contact": (s["undesired_count"] > 0)[:, None], "fell": fell, "nan_reset": nan,

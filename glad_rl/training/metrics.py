@@ -40,13 +40,13 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
                     counts: dict[str, torch.Tensor] | None = None) -> dict[str, float]:
     """Statistics of one rollout ``batch`` (N, T); advances ``episodes`` across it.
 
-    Returns (plain floats): ``episode_return`` / ``episode_length`` (mean over episodes that
-    finished in this rollout, NaN if none did), ``fall_rate`` (finished episodes that ended in
-    a fall), ``reward_per_step``, ``reward_terms/<name>`` (mean per step), ``terrain_level``
-    (mean), ``nan_resets`` (count), ``episodes_finished``, ``obs_abs_max`` (for the NaN guard; NaN
-    reads as inf), ``command_vx_max`` (the top of the vx range, when the env reports it), each
-    entry of ``counts`` (scalar tensors, summed) and, when the batch holds the critic's base
-    velocities and the commands, the tracking errors ``lin_vel_error`` (mean
+    Returns (plain floats): ``episode_return`` / ``episode_length`` (mean over episodes that finished in this
+    rollout, NaN if none did), ``fall_rate`` (finished episodes that ended in a fall), ``reward_per_step``,
+    ``reward_terms/<name>`` (mean per step), ``terrain_level`` (mean), ``base_height`` (mean pelvis height
+    above the terrain, m, when the env reports it), ``nan_resets`` (count), ``episodes_finished``,
+    ``obs_abs_max`` (for the NaN guard; NaN reads as inf), ``command_vx_max`` (the top of the vx range, when
+    the env reports it), each entry of ``counts`` (scalar tensors, summed) and, when the batch holds the
+    critic's base velocities and the commands, the tracking errors ``lin_vel_error`` (mean
     ``|v_xy - cmd_xy|``, m/s, base frame) and ``yaw_rate_error`` (mean ``|w_z - cmd_yaw|``, rad/s).
 
     With ``dist`` (a data-parallel run, every rank with the same N and T) every statistic is over all
@@ -80,7 +80,7 @@ def rollout_metrics(batch: TensorDictBase, episodes: EpisodeTracker, dist: Distr
         for name, value in terms.items():
             means[f"reward_terms/{name}"] = value.float().mean()
     for key, name in (("terrain_level", "terrain_level"), ("command_vx_max", "command_vx_max"),
-                      ("nan_reset", "nan_resets")):
+                      ("base_height", "base_height"), ("nan_reset", "nan_resets")):
         value = batch.get(key, None)
         if value is None:
             value = nxt.get(key, None)
