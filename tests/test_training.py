@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from tensordict import TensorDict
 
 from glad_rl.envs.config import RewardConfig, make_config
 from glad_rl.modules import ENCODERS
@@ -51,7 +52,7 @@ def test_default_command_writes_logs_and_checkpoint(tmp_path, monkeypatch, capsy
     assert ckpt["iteration"] == small_demo_config().iterations
     assert ckpt["encoder"] == "glad"
     for name in ("episode_return", "reward_per_step", "terrain_level", "kl", "lr", "lr_mean", "lr_min",
-                 "lr_max", "loss_critic",
+                 "lr_max", "loss_critic", "value_explained_variance", "base_height",
                  "env_steps_per_s", "iteration_time_s", "fall_rate", "episode_length"):
         lines = (run / "logs" / "scalars" / f"{name}.csv").read_text().splitlines()
         assert lines[0] == "iteration,value" and len(lines) == 1 + small_demo_config().iterations, name
@@ -390,6 +391,18 @@ def test_the_update_logs_the_learning_rates_its_minibatches_used(tmp_path):
         else:
             assert m["lr_min"] == m["lr_mean"] == m["lr_max"] == m["lr"] == ppo.lr
         trainer.env.close()
+
+
+def test_explained_variance_of_the_critic_by_hand(tmp_path):
+    """1 - Var(target - value) / Var(target) over the rollout's GAE targets and the critic's values."""
+    trainer = build_trainer(tiny_cfg(tmp_path))
+    batch = TensorDict({"value_target": torch.tensor([[1.0], [2.0], [3.0], [4.0]]),
+                        "state_value": torch.tensor([[1.5], [1.5], [3.5], [3.5]])}, batch_size=[4])
+    # residuals -0.5, 0.5, -0.5, 0.5: unbiased variance 1/3; targets' 5/3
+    assert trainer._explained_variance(batch) == pytest.approx(1.0 - (1 / 3) / (5 / 3))
+    batch.set("state_value", batch.get("value_target").clone())
+    assert trainer._explained_variance(batch) == pytest.approx(1.0)
+    trainer.env.close()
 
 
 def test_ctrl_c_that_an_import_turns_into_an_import_error_is_one_line(tmp_path):

@@ -156,6 +156,7 @@ class PPOTrainer:
         p = self.cfg.ppo
         with torch.no_grad():
             self.gae(batch)
+            explained = self._explained_variance(batch)
             adv = batch.get("advantage")
             if p.normalize_advantage:  # over the whole rollout (all ranks'), as rsl_rl does
                 mean, std = self.dist.mean_std(adv)
@@ -207,8 +208,18 @@ class PPOTrainer:
         stats["kl"] = sums["kl"] / steps
         stats["lr"] = self.optimizer.param_groups[0]["lr"]  # after the update: the next iteration's start
         # The adaptive schedule moves the rate every minibatch: what this update's steps used.
-        stats.update(lr_mean=sum(lrs) / len(lrs), lr_min=min(lrs), lr_max=max(lrs))
+        stats.update(lr_mean=sum(lrs) / len(lrs), lr_min=min(lrs), lr_max=max(lrs),
+                     value_explained_variance=explained)
         return stats
+
+    def _explained_variance(self, batch: TensorDictBase) -> float:
+        """The critic's fit on the fresh rollout, before the update: ``1 - Var(target - value) / Var(target)``
+        over GAE's value targets (1: exact, 0: no better than their mean, below 0: worse)."""
+        gae = self.gae.tensor_keys
+        target, value = batch.get(gae.value_target), batch.get(gae.value)
+        _, err_std = self.dist.mean_std(target - value)
+        _, target_std = self.dist.mean_std(target)
+        return float(1.0 - err_std.square() / target_std.square().clamp_min(1e-12))
 
     def train_iteration(self) -> dict[str, float]:
         """Collect one rollout, update, fold the rollout into the normaliser; returns the logged metrics."""
