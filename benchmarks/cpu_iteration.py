@@ -5,8 +5,9 @@ losses' forward, backward, optimiser step), with torch.profiler's top operators.
 
 The trainer is ``recipes/ppo_glad.py``'s (GLAD, stage 1, flat ground, ``--preset``, default stand). One
 warm-up iteration, then ``--repeats`` timed ones; medians per phase in ``cpu_iteration.json`` and the top
-operators of one profiled update in ``profile.txt`` under ``--out``. Also prints a checksum of the
-parameters after the timed iterations: two code versions that are bit-identical print the same one.
+operators of one profiled update in ``profile.txt`` under ``--out``, and the actor's forward pass alone
+(ms per sample at the collector's batch). Also prints a checksum of the parameters after the timed
+iterations: two code versions that are bit-identical print the same one.
 """
 
 from __future__ import annotations
@@ -52,6 +53,21 @@ def timed_update(trainer) -> dict[str, float]:
             **spent}
 
 
+def actor_forward_ms(trainer, calls: int = 10) -> float:
+    """Median ms per sample of the actor's no-grad forward pass on one env step's batch (the collector's)."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    td = trainer.env.reset()
+    times = []
+    with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
+        trainer.policy(td.clone())
+        for _ in range(calls):
+            t = time.perf_counter()
+            trainer.policy(td.clone())
+            times.append(time.perf_counter() - t)
+    return statistics.median(times) / td.shape[0] * 1e3
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--num-envs", type=int, default=64)
@@ -76,12 +92,13 @@ def main() -> None:
         batch = trainer.collector.rollout()
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             trainer.update(batch)
+        actor_ms = actor_forward_ms(trainer)
         trainer.env.close()
     medians = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
     checksum = sum(float(q.detach().double().sum()) for q in trainer.optimizer.param_groups[0]["params"])
     result = {"num_envs": args.num_envs, "steps_per_env": args.steps_per_env, "preset": args.preset,
               "threads": torch.get_num_threads(), "repeats": args.repeats, "median_s": medians,
-              "param_checksum": checksum}
+              "param_checksum": checksum, "actor_forward_ms_per_sample": actor_ms}
     (args.out / "cpu_iteration.json").write_text(json.dumps(result, indent=2) + "\n")
     table = prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=25)
     (args.out / "profile.txt").write_text(table)
@@ -90,6 +107,7 @@ def main() -> None:
           f"median of {args.repeats}:")
     for k, v in medians.items():
         print(f"  {k:13s} {v:7.3f} s")
+    print(f"  actor forward {actor_ms:.3f} ms per sample (batch {args.num_envs}, median of 10)")
     print(f"parameter checksum {checksum:.10e}")
 
 
