@@ -26,13 +26,17 @@ from pathlib import Path
 MAX_BYTES = 8 * 2**20  # the repository's limit for a shipped checkpoint
 
 
-def logged_sum(run: Path, name: str) -> float | None:
-    """Sum of the run's logged scalar ``name`` (``iteration,value`` rows under a header row), or None."""
+def logged_sum(run: Path, name: str, through: int | None = None) -> float | None:
+    """Sum of the run's logged scalar ``name`` (``iteration,value`` rows under a header row) over the
+    iterations up to ``through`` (None: all), an iteration logged twice (a resumed run) counted once with
+    its last value; None without the file."""
     path = run / "logs" / "scalars" / f"{name}.csv"
     if not path.is_file():
         return None
     with path.open() as f:
-        return sum(float(row[1]) for row in csv.reader(f) if len(row) == 2 and row[0] != "iteration")
+        rows = [row for row in csv.reader(f) if len(row) == 2 and row[0] != "iteration"]
+    values = {int(i): float(v) for i, v in rows}
+    return sum(v for i, v in values.items() if through is None or i <= through)
 
 
 def git_commit() -> str | None:
@@ -88,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = state["config"]
     iterations = int(state["iteration"])
     run = Path(args.run) if args.run else None
-    wall = logged_sum(run, "iteration_time_s") if run else None
+    wall = logged_sum(run, "iteration_time_s", through=iterations) if run else None
     meta = {
         "name": args.name, "file": path.name, "bytes": size, "commit": git_commit(),
         "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],

@@ -43,6 +43,18 @@ def test_shipped_checkpoint_loads_and_says_where_it_came_from(run, tmp_path, loa
     assert meta["commands"] == ["python recipes/ppo_glad.py"]
 
 
+def test_training_time_counts_each_iteration_once_up_to_the_shipped_one(tmp_path, load_script):
+    """A resumed run may log an iteration twice (the last value counts); iterations after the shipped
+    checkpoint's are not its training time."""
+    recipe = load_script("recipes/ship_checkpoint.py")
+    scalars = tmp_path / "logs" / "scalars"
+    scalars.mkdir(parents=True)
+    (scalars / "iteration_time_s.csv").write_text("iteration,value\n1,2.0\n2,3.0\n2,5.0\n3,7.0\n4,11.0\n")
+    assert recipe.logged_sum(tmp_path, "iteration_time_s") == 2.0 + 5.0 + 7.0 + 11.0
+    assert recipe.logged_sum(tmp_path, "iteration_time_s", through=3) == 2.0 + 5.0 + 7.0
+    assert recipe.logged_sum(tmp_path, "missing") is None
+
+
 def test_a_non_checkpoint_is_refused(tmp_path, load_script, capsys):
     bad = tmp_path / "bad.pt"
     bad.write_text("not a checkpoint")
