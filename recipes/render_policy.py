@@ -1,9 +1,11 @@
-"""Render a trained policy walking: PNG frames, one frame-strip PNG and a video (MP4 or GIF).
+"""Render a trained policy (walking, or standing at ``--command 0``): PNG frames, a frame strip, a video.
 
     MUJOCO_GL=egl python recipes/render_policy.py --checkpoint runs/glad_s1/checkpoints/last.pt \
         --terrain flat --steps 150 --out runs/glad_s1/render --video walk.mp4
     MUJOCO_GL=osmesa python recipes/render_policy.py --checkpoint checkpoints/glad_s1_flat.pt \
         --command 1.0 --steps 200 --every 2 --width 320 --height 240 --out /tmp/r --video docs/img/walk.gif
+    MUJOCO_GL=osmesa python recipes/render_policy.py --checkpoint checkpoints/g1_stand_cpu.pt \
+        --command 0 --steps 250 --every 5 --width 320 --height 240 --out /tmp/s --video docs/img/stand_cpu.gif
 
 Runs one robot on the CPU backend with the policy's mean action (deterministic), in the env config the
 checkpoint holds, and writes ``frame_XXXXX.png`` and ``strip.png`` (``--strip`` frames
