@@ -68,7 +68,7 @@ class GLADHooks(TrainerHookBase):
         return {}
 
     def load_state_dict(self, state_dict: dict) -> None:
-        pass
+        """Nothing to restore: the hook keeps no state of its own (the BN statistics are the actor's)."""
 
 
 def parse_args(argv=None) -> argparse.Namespace:

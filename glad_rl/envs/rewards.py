@@ -130,7 +130,7 @@ class RewardTerm:
     weight: float = 0.0
 
     def __call__(self, x: RewardInputs) -> Tensor:
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must define its formula (__call__)")
 
     def bind(self, joint_names: tuple[str, ...], device: device | str) -> Callable[[RewardInputs], Tensor]:
         """The formula ready for a robot with ``joint_names`` on ``device`` (the term itself, unless it has

@@ -54,7 +54,7 @@ def typed_value(value: Any, hint: Any, name: str) -> Any:
             try:
                 return typed_value(value, option, name)
             except ValueError:
-                pass
+                continue  # the next option of the union
     elif hint is Any or (hint is type(None) and value is None):
         return value
     elif hint is float and isinstance(value, int | float) and not isinstance(value, bool):
@@ -69,7 +69,7 @@ def typed_value(value: Any, hint: Any, name: str) -> Any:
             try:
                 return tuple(typed_value(v, h, name) for v, h in zip(value, items, strict=True))
             except ValueError:
-                pass
+                pass  # an item of the wrong type: the error below names the whole field
     raise ValueError(f"env config field {name!r} must be {_hint_text(hint)}, got {value!r}")
 
 

@@ -27,7 +27,7 @@ def available_memory_bytes() -> int | None:
                 if line.startswith("MemAvailable:"):
                     return int(line.split()[1]) * 1024
     except (OSError, ValueError, IndexError):
-        pass
+        return None  # not Linux, or an unreadable /proc/meminfo
     return None
 
 
