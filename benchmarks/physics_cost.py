@@ -12,7 +12,8 @@ stepping-in-place gait of ``tests/test_env_g1.py``, feet lifting at 1.25 Hz, 0.8
 and ``fall`` (the 10 Hz training gains, which cannot hold the pose: the robot folds onto the terrain,
 1.5 s). The same robots on a plane are the reference.
 
-Per row: wall time per robot-substep and per 50 Hz policy step, the narrow phase alone (``mj_collision``
+Per row: wall time per robot-substep and per 50 Hz policy step (and the rollout thread's CPU time per
+substep, ``cpu_us_per_substep``, which other processes on a shared machine disturb far less), the narrow phase alone (``mj_collision``
 timed on every 10th visited state), mean contacts, robots down at the end (base < 0.5 m above the
 terrain), and the share of states in which each collider group touches the terrain (in the baseline: what
 dropping that group would lose). Times are the best of ``--reps`` back-to-back rollouts and of ``--passes``
@@ -139,15 +140,16 @@ def _run(model, sampler, xy: np.ndarray, motion: str, decimation: int, reps: int
     init = _initial_states(model, sampler, xy)
     ctrl = _controls(model, motion, len(xy), substeps, decimation)
     data = [mujoco.MjData(model)]
-    best = math.inf
+    best, best_cpu = math.inf, math.inf
     for _ in range(reps):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         states, _ = pool.rollout(model, data, init, ctrl)
-        best = min(best, time.perf_counter() - t0)
+        best, best_cpu = min(best, time.perf_counter() - t0), min(best_cpu, time.thread_time() - c0)
     us = best / (len(xy) * substeps) * 1e6
     end = states[:, -1]
     ground = sampler.sample(torch.as_tensor(end[:, 1:3])).numpy()
     row = {"us_per_substep": us, "us_per_policy_step": us * decimation, "robots": len(xy),
+           "cpu_us_per_substep": best_cpu / (len(xy) * substeps) * 1e6,
            "substeps": substeps, "down": int((end[:, 3] - ground < 0.5).sum())}
     row.update(_collision_stats(model, states[:, ::10].reshape(-1, states.shape[-1])))
     return row
@@ -206,9 +208,11 @@ def summary(rows: list[dict]) -> list[dict]:
                 continue
             plane = next(r for r in same if r["terrain"] == "plane")
             mean = {k: float(np.mean([r[k] for r in layout]))
-                    for k in ("us_per_substep", "us_per_policy_step", "collision_us", "ncon")}
+                    for k in ("us_per_substep", "cpu_us_per_substep", "us_per_policy_step", "collision_us",
+                              "ncon")}
             out.append({"lever": lever, "motion": motion, **mean,
                         "plane_us_per_substep": plane["us_per_substep"],
+                        "plane_cpu_us_per_substep": plane["cpu_us_per_substep"],
                         "plane_us_per_policy_step": plane["us_per_policy_step"]})
     return out
 
