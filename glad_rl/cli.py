@@ -13,8 +13,8 @@ import os
 import sys
 from typing import NoReturn
 
-__all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "fail", "importable", "parse_bool", "plural",
-           "quiet_warp"]
+__all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "error", "fail", "importable", "one_line_errors",
+           "parse_bool", "plural", "quiet_warp"]
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
@@ -29,10 +29,25 @@ def parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
 
 
-def fail(prog: str, message: str) -> NoReturn:
-    """Print ``prog: error: message`` as one line on stderr and exit with status 2 (argparse's)."""
+def error(prog: str, message: str) -> int:
+    """Print ``prog: error: message`` as one line on stderr; returns 2, the exit status of bad input
+    (argparse's), for a ``main`` that returns its exit status."""
     print(f"{prog}: error: {message}", file=sys.stderr)
-    sys.exit(2)
+    return 2
+
+
+def fail(prog: str, message: str) -> NoReturn:
+    """:func:`error`, then exit with status 2."""
+    sys.exit(error(prog, message))
+
+
+@contextlib.contextmanager
+def one_line_errors(prog: str, *errors: type[Exception]):
+    """Inside the block, a ValueError (and any of ``errors``) ends the program through :func:`fail`."""
+    try:
+        yield
+    except (ValueError, *errors) as err:
+        fail(prog, str(err))
 
 
 class OneLineErrorParser(argparse.ArgumentParser):

@@ -17,6 +17,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from glad_rl.outputs import listing
 from glad_rl.training.checkpoint import checkpoint_dir, last_checkpoint_path
 
 #: The marker of a glad_rl run directory; the run's lock is held on it.
@@ -59,12 +60,9 @@ def check_out(out: str | os.PathLike, resuming_it: bool = False) -> None:
         last = last_checkpoint_path(out)
         hint = f"continue it with --resume {last} --iterations N, or " if last.is_file() else ""
         raise ValueError(f"--out {out} already holds a run ({written}); {hint}pass another --out")
-    if out.is_dir() and not is_run(out):
-        found = sorted(p.name for p in out.iterdir())
-        if found:
-            shown = ", ".join(found[:3]) + (f" and {len(found) - 3} more" if len(found) > 3 else "")
-            raise ValueError(f"--out {out} is a folder that is not a glad_rl run (it holds {shown}); pass "
-                             "a new or empty folder")
+    if out.is_dir() and not is_run(out) and any(out.iterdir()):
+        raise ValueError(f"--out {out} is a folder that is not a glad_rl run (it holds {listing(out)}); "
+                         "pass a new or empty folder")
 
 
 class RunDirectory:
