@@ -174,9 +174,6 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
         (["--resume", str(path), "--iterations", "3", "--out", str(other)],  # another run's directory
          f"--out {other} already holds a run ({other / 'checkpoints' / 'iter_000004.pt'}); pass another "
          "--out"),
-        (["--resume", str(loose), "--iterations", "3"],
-         f"--resume {loose} is not inside a run's checkpoints/ folder, so its run directory is unknown; pass "
-         "--out RUN_DIR"),
     ]
     for argv, message in cases:
         with pytest.raises(SystemExit) as exit_info:
@@ -188,6 +185,8 @@ def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_pa
     cfg, _ = config_from_args(parse_args(["--resume", str(path), "--iterations", "3"]))
     assert cfg.out == str(run)
     check_config(cfg)
+    # A checkpoint that is part of no run starts a new one, in runs/<its name> unless --out says where.
+    assert config_from_args(parse_args(["--resume", str(loose), "--iterations", "3"]))[0].out == "runs/loose"
     # So is a loose checkpoint with --out, and a run whose logs have no checkpoint beside them.
     stale = tmp_path / "stale"
     (stale / "logs" / "scalars").mkdir(parents=True)

@@ -12,6 +12,7 @@ import pytest
 from glad_rl.deploy import export_policy
 from glad_rl.deploy.rehearsal import rehearse
 from glad_rl.training import load_checkpoint, load_policy
+from glad_rl.training.flags import config_from_args, parse_args
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
 SHIPPED = CHECKPOINTS / "g1_stand_cpu.pt"
@@ -42,10 +43,25 @@ def test_exported_stand_policy_stays_up_five_seconds_on_plain_mujoco(exported):
     np.testing.assert_array_equal(first.base_xy, again.base_xy)
 
 
-def test_shipped_stand_policy_resumes_training(tmp_path, load_script):
-    out = tmp_path / "resumed"
-    status = load_script("recipes/ppo_glad.py").main(
-        ["--resume", str(SHIPPED), "--out", str(out), "--iterations", "481", "--no-progress"])
-    assert status == "done"
-    resumed = load_checkpoint(out / "checkpoints" / "last.pt")
+def test_shipped_stand_policy_resumes_as_a_new_run_never_in_the_repository(tmp_path, load_script, monkeypatch,
+                                                                         capsys):
+    """The README's command from a repository's root: a shipped checkpoint is part of no run, so it
+    resumes into a new runs/<its name> (said first), and the repository gains nothing else."""
+    repo = tmp_path / "repo"
+    (repo / "checkpoints").mkdir(parents=True)
+    for path in (SHIPPED, SHIPPED.with_suffix(".json")):
+        (repo / "checkpoints" / path.name).write_bytes(path.read_bytes())
+    (repo / "README.md").write_text("a repository")
+    monkeypatch.chdir(repo)
+    argv = ["--resume", "checkpoints/g1_stand_cpu.pt", "--iterations", "481", "--no-progress"]
+    assert load_script("recipes/ppo_glad.py").main(argv) == "done"
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "checkpoints/g1_stand_cpu.pt is not part of a run: resuming it as a new run in " \
+                     "runs/g1_stand_cpu"
+    assert sorted(p.name for p in repo.iterdir()) == ["README.md", "checkpoints", "runs"]
+    assert sorted(p.name for p in (repo / "checkpoints").iterdir()) == ["g1_stand_cpu.json",
+                                                                         "g1_stand_cpu.pt"]
+    resumed = load_checkpoint(repo / "runs" / "g1_stand_cpu" / "checkpoints" / "last.pt")
     assert resumed["iteration"] == 481 and resumed["env_config"]["preset"] == "stand"
+    again = config_from_args(parse_args(argv))[0]  # the same command again: another new run
+    assert again.out == "runs/g1_stand_cpu_2" and again.resume == "checkpoints/g1_stand_cpu.pt"

@@ -16,8 +16,15 @@ from glad_rl.envs.backends import BACKEND_NAMES
 from glad_rl.envs.config import COURSE_NAMES, ENV_PRESETS
 from glad_rl.modules import ENCODER_NAMES
 from glad_rl.training.config import LOGGER_NAMES, PPOConfig, TrainConfig, small_demo_config
-from glad_rl.training.resume import RESUME_FLAGS, RESUME_OVERRIDES, run_of_checkpoint
+from glad_rl.training.resume import RESUME_FLAGS, RESUME_OVERRIDES, new_run_of, run_of_checkpoint
 
+#: What ``--out`` may be, as --help and the README say it.
+OUT_RULE = ("new, empty, or a run that saved no checkpoint (a folder holding anything else is refused, so a "
+            "run never deletes a file it did not write)")
+#: What --compile-math prints before its compile, the one silent pause of a run.
+COMPILE_MATH_NOTE = ("--compile-math: torch.compile compiles the env's step math (state read, observations, "
+                     "rewards, terminations) before the first iteration; that takes about a minute on 2 CPU "
+                     "cores (docs/BENCHMARKS.md)")
 #: Flags of how the process runs, not of the config.
 LAUNCH_FLAGS = ("paper_scale", "no_progress", "distributed", "rewind")
 PPO_FLAGS = {f.name: f.type for f in dataclasses.fields(PPOConfig)}
@@ -93,8 +100,9 @@ def parse_args(argv: list[str] | None = None, prog: str = "ppo_glad.py",
                    help=f"total PPO iterations of the run, a resumed one included {defaults('iterations')}")
     p.add_argument("--seed", type=int, help=f"seed of everything random {defaults('seed')}")
     p.add_argument("--out", type=str,
-                   help="run directory (logs, checkpoints): new, empty, or a run that saved no checkpoint; "
-                        f"with --resume default: the checkpoint's own run {defaults('out')}")
+                   help=f"run directory (logs, checkpoints): {OUT_RULE}; with --resume default: the "
+                        "checkpoint's own run, or a new runs/<its name> for a checkpoint that is part of no "
+                        f"run {defaults('out')}")
     p.add_argument("--checkpoint-every", type=int,
                    help=f"iterations between checkpoints {defaults('checkpoint_every')}")
     p.add_argument("--keep-last", type=int,
@@ -189,7 +197,7 @@ def _resumed_config(args: argparse.Namespace, given: dict, ppo_given: dict, env_
         if k in given:
             setattr(cfg, k, given[k])
     if "out" not in given:
-        cfg.out = run_of_checkpoint(args.resume)
+        cfg.out = run_of_checkpoint(args.resume) or new_run_of(args.resume)
     done = int(state["iteration"])
     if cfg.iterations <= done:
         told = f"{'' if 'iterations' in given else 'its '}--iterations {cfg.iterations}"

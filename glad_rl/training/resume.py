@@ -2,7 +2,8 @@
 
 Imports without torch (the command line's ``--help`` reads :data:`RESUME_FLAGS`).
 
-A resumed run continues the run its checkpoint belongs to (the folder above its ``checkpoints/``). A
+A resumed run continues the run its checkpoint belongs to (the folder above its ``checkpoints/``); a
+checkpoint that belongs to no run (a shipped one) starts a new run, in ``runs/<its name>``. A
 checkpoint older than the run's newest would overwrite the run's later history: that is refused unless
 asked for (``--rewind``), and then the later checkpoints are moved aside, never deleted, and the CSV log
 rows past the resumed iteration are dropped, so each curve stays one line.
@@ -24,13 +25,22 @@ RESUME_OVERRIDES = ("iterations", "out", "checkpoint_every", "keep_last", "keep_
 RESUME_FLAGS = (*("--" + name.replace("_", "-") for name in RESUME_OVERRIDES), "--compile-math")
 
 
-def run_of_checkpoint(path: str | os.PathLike) -> str:
-    """The run directory a checkpoint belongs to: the folder above its ``checkpoints/``."""
+def run_of_checkpoint(path: str | os.PathLike) -> str | None:
+    """The run directory a checkpoint belongs to: the folder above its ``checkpoints/`` when that folder is
+    a run (:func:`.run_dir.is_run`); None for a checkpoint that is part of no run (a shipped one)."""
+    from glad_rl.training.run_dir import is_run
+
     p = Path(path)
     if p.resolve().parent.name != "checkpoints":
-        raise ValueError(f"--resume {path} is not inside a run's checkpoints/ folder, so its run directory "
-                         "is unknown; pass --out RUN_DIR")
-    return str(p.parent.parent if p.parent.name == "checkpoints" else p.resolve().parent.parent)
+        return None
+    run = p.parent.parent if p.parent.name == "checkpoints" else p.resolve().parent.parent
+    return str(run) if is_run(run) else None
+
+
+def new_run_of(path: str | os.PathLike, runs: str = "runs") -> str:
+    """Where a checkpoint that is part of no run resumes as a new run: ``runs/<its stem>``, or the first
+    of ``runs/<stem>_2``, ``_3``, ... that does not exist."""
+    return str(_free_folder(Path(runs) / Path(path).stem))
 
 
 def checkpoint_iteration(path: str | os.PathLike) -> int:
