@@ -20,7 +20,6 @@ and the plot of those curves, ``docs/img/<name>_chain.png``. The next piece resu
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -34,6 +33,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ship_checkpoint import MAX_BYTES, git_commit  # noqa: E402
 
+from glad_rl.cli import OneLineErrorParser, error  # noqa: E402
+
+PROG = "chain_piece.py"
 ROOT = Path(__file__).resolve().parents[1]
 #: The curves kept per iteration (CSV scalars of recipes/ppo_glad.py).
 CURVES = ("lin_vel_error", "yaw_rate_error", "episode_length", "fall_rate", "terrain_level", "command_vx_max",
@@ -100,7 +102,7 @@ def plot_curves(rows: list[dict[str, float]], out: Path, title: str) -> Path:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--name", required=True, help="chain name, e.g. walk_flat")
     p.add_argument("--piece", required=True, type=Path, help="folder of the piece's last.pt and logs.tgz")
     p.add_argument("--command", required=True, help="the command of this piece")
@@ -114,22 +116,21 @@ def main(argv: list[str] | None = None) -> int:
     ckpt, logs = args.piece / "last.pt", args.piece / "logs.tgz"
     for path in (ckpt, logs):
         if not path.is_file():
-            print(f"error: {path} not found (the call brings back last.pt and logs.tgz)", file=sys.stderr)
-            return 2
+            return error(PROG, f"{path} not found (the call brings back last.pt and logs.tgz)")
     size = ckpt.stat().st_size
     if size > MAX_BYTES:
-        print(f"error: {ckpt} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit",
-              file=sys.stderr)
-        return 2
-    state = load_checkpoint(ckpt)
+        return error(PROG, f"{ckpt} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit")
+    try:
+        state = load_checkpoint(ckpt)
+    except ValueError as err:
+        return error(PROG, str(err))
     args.wip.mkdir(parents=True, exist_ok=True)
     meta_path = args.wip / f"{args.name}.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"name": args.name, "pieces": []}
     start = meta["pieces"][-1]["iteration_to"] if meta["pieces"] else 0
     end = int(state["iteration"])
     if end <= start:
-        print(f"error: {ckpt} is at iteration {end}, not past the chain's {start}", file=sys.stderr)
-        return 2
+        return error(PROG, f"{ckpt} is at iteration {end}, not past the chain's {start}")
     logged = read_logged(logs)
     rows = merge_curves(args.wip / f"{args.name}_curves.csv", logged)
     cfg = state["config"]

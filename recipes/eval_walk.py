@@ -7,7 +7,7 @@ foot air time and stance slip at fixed forward commands (``glad_rl.eval.walk``).
 
 Defaults: 64 robots per command, vx in {0.5, 1.0, 1.5} m/s, 10 s each, measured after a 2 s settle,
 stage-1 env (no noise or pushes), the env config the checkpoint holds otherwise. Writes ``walk.json`` and
-``walk.md`` under ``--out`` and prints the table.
+``walk.md`` under ``--out`` (refused where they exist, unless ``--force``) and prints the table.
 """
 
 from __future__ import annotations
@@ -16,9 +16,12 @@ import argparse
 import sys
 from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, quiet_warp
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, error, fail, quiet_warp
+from glad_rl.outputs import FORCE_HELP, refuse_existing
 
 PROG = "eval_walk.py"
+#: The files written under --out.
+OUTPUTS = ("walk.json", "walk.md")
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -39,6 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="env randomisation of this training stage (1: none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env's draws")
     p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = p.parse_args(argv)
     if Path(args.out).exists() and not Path(args.out).is_dir():
         p.error(f"--out {args.out} is a file, not a directory; pass a directory")
@@ -64,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg.validate()
         state = load_checkpoint(args.checkpoint)
+        refuse_existing("--out", args.out, [Path(args.out) / name for name in OUTPUTS], args.force)
     except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return error(PROG, str(err))
     env_cfg = with_stage(checkpoint_env_config(state), args.env_stage)
     policy = load_policy(args.checkpoint, device=args.device)
 
@@ -77,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
                        episode_length_s=args.duration + 1)
         # walk_check puts the robots on --level through the env's terrain_level reset input
         if args.terrain == "layout" and args.level >= env.scene.num_levels:
-            raise SystemExit(f"error: --level {args.level} is outside 0..{env.scene.num_levels - 1}")
+            env.close()
+            fail(PROG, f"--level {args.level} is outside 0..{env.scene.num_levels - 1}")
         return env
 
     results = walk_check(policy, build, cfg)

@@ -5,7 +5,8 @@
 
 For every terrain of ``--terrains`` the policy walks ``--steps`` policy steps from a reset; the last
 observation's map, global weights, local MHA weights (heads averaged) and feet are drawn, one panel per
-terrain (training-layout tiles: one panel per terrain type at ``--level``), in the picture file ``--out``.
+terrain (training-layout tiles: one panel per terrain type at ``--level``), in the picture file ``--out``
+(an existing one is refused unless ``--force``).
 """
 
 from __future__ import annotations
@@ -13,12 +14,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import torch
-from tensordict import TensorDict
-
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, quiet_warp
-from glad_rl.eval.attention_probe import AttentionProbe
-from glad_rl.eval.plots import collect_panels, plot_attention
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, one_line_errors, quiet_warp
+from glad_rl.outputs import FORCE_HELP, refuse_existing
 
 PROG = "plot_attention.py"
 PICTURE_SUFFIXES = (".png", ".pdf", ".svg")
@@ -45,10 +42,13 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--columns", type=int, default=4, help="panels per row of the picture")
     p.add_argument("--out", default="attention.png",
                    help=f"the picture file, {', '.join(PICTURE_SUFFIXES)}; its directory is created")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = p.parse_args(argv)
     if Path(args.out).suffix.lower() not in PICTURE_SUFFIXES or Path(args.out).is_dir():
         p.error(f"--out names the picture file, ending in one of {', '.join(PICTURE_SUFFIXES)}; "
                 f"got {args.out!r}")
+    with one_line_errors(PROG):
+        refuse_existing("--out", args.out, [args.out], args.force)
     args.terrains = [t.strip() for t in args.terrains.split(",") if t.strip()]
     bad = [t for t in args.terrains if t not in ("flat", "layout", *COURSE_TITLES)]
     if bad:
@@ -58,6 +58,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def load_module(args):
     """(policy module, probe, label) from the checkpoint or a fresh encoder."""
+    from glad_rl.eval.attention_probe import AttentionProbe
+
     if args.checkpoint:
         from glad_rl.training.checkpoint import load_checkpoint
         from glad_rl.training.trained_policy import load_policy
@@ -83,8 +85,11 @@ def main(argv=None) -> str:
         module, probe, label = load_module(args)
     except (FileNotFoundError, ValueError) as err:  # a missing or foreign checkpoint, a bad --k or --encoder
         fail(PROG, str(err))
+    import torch
+
     from glad_rl.envs import make_env
     from glad_rl.envs.terrain.generators import STAGE_TYPES
+    from glad_rl.eval.plots import collect_panels, plot_attention
 
     panels = []
     for terrain in args.terrains:
@@ -108,6 +113,8 @@ def main(argv=None) -> str:
 
 def _reset_at_level(env, level):
     """env.reset that puts every robot on tiles of curriculum ``level`` (the env reads ``terrain_level``)."""
+    from tensordict import TensorDict
+
     reset = env.reset
 
     def at_level(td=None, **kw):

@@ -5,7 +5,7 @@
 One panel per metric (default: mean episode return, mean terrain level, env steps per second,
 episode length) against the PPO iteration; each run is one line labelled by its directory name
 (paper Fig. 6 compares encoders this way). A resumed run that logged an iteration twice keeps the
-last value.
+last value. An existing --out is refused unless --force.
 """
 
 from __future__ import annotations
@@ -15,12 +15,8 @@ import csv
 import math
 from pathlib import Path
 
-import matplotlib
-
-from glad_rl.cli import OneLineErrorParser, fail
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+from glad_rl.cli import OneLineErrorParser, one_line_errors
+from glad_rl.outputs import FORCE_HELP, refuse_existing
 
 DEFAULT_METRICS = ("episode_return", "terrain_level", "env_steps_per_s", "episode_length")
 
@@ -45,6 +41,11 @@ def plot_panels(curves: dict[str, dict[str, tuple[list[int], list[float]]]], met
                 title: str | None = None, log_y=(), styles: dict[str, str] | None = None) -> Path:
     """One panel per metric against the PPO iteration, one line per label: ``curves[label][metric]`` =
     (iterations, values); metrics in ``log_y`` on a log axis; ``styles`` label -> line style."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
     for ax, name in zip(axes[0], metrics, strict=True):
         for label, series in curves.items():
@@ -74,16 +75,18 @@ def plot_runs(run_dirs: list[Path], out: Path, metrics=DEFAULT_METRICS) -> Path:
 
 
 def main(argv: list[str] | None = None) -> Path:
-    p = OneLineErrorParser(prog="plot_training.py", description=__doc__,
+    prog = "plot_training.py"
+    p = OneLineErrorParser(prog=prog, description=__doc__,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", type=Path, help="run directories (--out of ppo_glad.py)")
     p.add_argument("--out", type=Path, required=True, help="PNG file to write")
     p.add_argument("--metrics", default=",".join(DEFAULT_METRICS), help="comma-separated scalar names")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = p.parse_args(argv)
-    try:
+    # FileNotFoundError: a folder that is not a CSV-logged run, a metric it did not log
+    with one_line_errors(prog, FileNotFoundError):
+        refuse_existing("--out", args.out, [args.out], args.force)
         out = plot_runs(args.runs, args.out, tuple(args.metrics.split(",")))
-    except FileNotFoundError as err:  # a folder that is not a CSV-logged run, a metric it did not log
-        fail("plot_training.py", str(err))
     print(f"wrote {out}")
     return out
 

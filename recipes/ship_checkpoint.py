@@ -9,11 +9,11 @@ Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.load_policy``,
 env steps, training wall time (the run's logged ``iteration_time_s``, also as ``train_minutes``), the
 machine (``--card``, else this machine's CPU and core count), and the quality-check numbers of ``--walk``
 (a ``recipes/eval_walk.py`` ``walk.json``) and ``--stand`` (a ``recipes/eval_stand.py`` JSON) when given.
+Either file existing already is refused unless ``--force``.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 import os
@@ -23,6 +23,10 @@ import sys
 import time
 from pathlib import Path
 
+from glad_rl.cli import OneLineErrorParser, error
+from glad_rl.outputs import FORCE_HELP, refuse_existing
+
+PROG = "ship_checkpoint.py"
 MAX_BYTES = 8 * 2**20  # the repository's limit for a shipped checkpoint
 
 
@@ -60,7 +64,7 @@ def this_machine() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="training checkpoint (.pt)")
     p.add_argument("--name", required=True, help="shipped file stem, e.g. glad_s1_flat")
     p.add_argument("--run", default=None, help="the run directory (its logs give the wall time)")
@@ -70,25 +74,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--stand", default=None, help="the JSON of recipes/eval_stand.py on this checkpoint")
     p.add_argument("--note", default=None, help="free text for the sidecar")
     p.add_argument("--out", default="checkpoints", help="output directory")
+    p.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = p.parse_args(argv)
+    out = Path(args.out)
+    try:
+        refuse_existing("--name", args.name, [out / f"{args.name}.pt", out / f"{args.name}.json"], args.force)
+    except ValueError as err:
+        return error(PROG, str(err))
 
     from glad_rl.training.checkpoint import load_checkpoint, save_checkpoint
 
     try:
         state = load_checkpoint(args.checkpoint)
     except (ValueError, FileNotFoundError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+        return error(PROG, str(err))
     opt = state["optimizer"]
     state["optimizer"] = {"state": {}, "param_groups": opt["param_groups"]}  # Adam moments dropped
-    out = Path(args.out)
     path = save_checkpoint({k: v for k, v in state.items() if k not in ("format", "version")},
                            out / f"{args.name}.pt")
     size = path.stat().st_size
     if size > MAX_BYTES:
-        print(f"error: {path} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit",
-              file=sys.stderr)
-        return 2
+        path.unlink()
+        return error(PROG, f"{path} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit")
     cfg = state["config"]
     iterations = int(state["iteration"])
     run = Path(args.run) if args.run else None

@@ -56,5 +56,5 @@ fi
 kill $copier 2>/dev/null
 [ -f "$ckpt" ] && cp "$ckpt" "$out/last.pt"
 tar czf "$out/logs.tgz" -C "$run" logs -C "$out" train.log 2>/dev/null
-python recipes/plot_training.py "$run" --out "$out/curves.png" >/dev/null 2>&1 || true
+python recipes/plot_training.py "$run" --out "$out/curves.png" --force >/dev/null 2>&1 || true
 tail -n 3 "$log"

@@ -44,6 +44,7 @@ def _stand_policy() -> EvalPolicy:
 
 
 def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path, monkeypatch):
+    import glad_rl.eval.tables
     import recipes.eval_glad as recipe
 
     written = []  # the runs on disk after each write: the tables follow the evaluation course by course
@@ -52,8 +53,8 @@ def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path, monkeypatch):
         written.append((len(runs), meta["runs_done"], meta["runs_total"]))
         return real_write(runs, out_dir, meta)
 
-    real_write = recipe.write_tables
-    monkeypatch.setattr(recipe, "write_tables", write_tables)
+    real_write = glad_rl.eval.tables.write_tables  # the recipe imports it when it runs
+    monkeypatch.setattr(glad_rl.eval.tables, "write_tables", write_tables)
     out = tmp_path / "eval"
     paths = recipe.main(["--checkpoint", checkpoint, "--robots", "2", "--instances", "2", "--seeds", "2",
                          "--courses", "a", "--time-limit", "0.6", "--k", "16,187", "--env-stage", "1",

@@ -69,11 +69,12 @@ def test_plot_attention_recipe_smoke(tmp_path):
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
-def test_render_recipe_writes_a_video_of_its_frames(tmp_path, load_script, suffix):
+def test_render_recipe_writes_a_video_of_its_frames(tmp_path, suffix):
     import imageio.v3 as iio
     import matplotlib.image
 
-    recipe = load_script("recipes/render_policy.py")
+    from glad_rl.commands import render as recipe
+
     frames = []
     for i in range(6):
         img = np.zeros((48, 64, 3), dtype=np.uint8)

@@ -68,7 +68,8 @@ def test_the_recipe_refuses_bad_input_in_one_line_before_any_work(load_script, t
     missing = tmp_path / "none.pt"
     for argv, message in (
             (["--checkpoint", str(missing)], f"--checkpoint {missing}: no such file"),
-            (["--checkpoint", str(taken), "--out", str(taken)], f"--out {taken} exists; pick a new file")):
+            (["--checkpoint", str(taken), "--out", str(taken)],
+             f"--out {taken} exists; pass --force to overwrite it, or another --out")):
         with pytest.raises(SystemExit) as exit_info:
             recipe.main(argv)
         assert exit_info.value.code == 2

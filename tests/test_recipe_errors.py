@@ -9,6 +9,7 @@ import sys
 
 import pytest
 
+from glad_rl.commands import evaluate, render
 from glad_rl.eval.memory import check_eval_memory, eval_memory_bytes
 
 GIB = 2**30
@@ -53,7 +54,7 @@ def test_a_random_or_missing_checkpoint_is_one_line(script, load_script, garbage
 
 def test_eval_glad_refuses_an_out_that_is_a_file(load_script, tmp_path, capsys, no_env_built, monkeypatch):
     recipe = load_script("recipes/eval_glad.py")
-    monkeypatch.setattr(recipe, "training_budget", lambda path: {"path": path})  # any checkpoint will do
+    monkeypatch.setattr(evaluate, "training_budget", lambda path: {"path": path})  # any checkpoint will do
     (tmp_path / "results").write_text("a file")
     argv = ["--checkpoint", "ckpt.pt", "--out", str(tmp_path / "results")]
     err = one_line_refusal(recipe.main, argv, capsys)
@@ -63,8 +64,8 @@ def test_eval_glad_refuses_an_out_that_is_a_file(load_script, tmp_path, capsys, 
 def test_eval_glad_refuses_what_memory_cannot_hold_and_says_what_fits(load_script, tmp_path, capsys,
                                                                      no_env_built, monkeypatch):
     recipe = load_script("recipes/eval_glad.py")
-    monkeypatch.setattr(recipe, "training_budget", lambda path: {"path": path})
-    monkeypatch.setattr(recipe, "available_memory_bytes", lambda: 12 * GIB)
+    monkeypatch.setattr(evaluate, "training_budget", lambda path: {"path": path})
+    monkeypatch.setattr(evaluate, "available_memory_bytes", lambda: 12 * GIB)
     err = one_line_refusal(recipe.main, ["--checkpoint", "ckpt.pt", "--out", str(tmp_path / "eval")], capsys)
     assert "--robots 512 with --instances 64 needs about 45.3 GiB of memory on the cpu backend" in err
     assert "its own 88 MiB copy of the MuJoCo model" in err and "but 12.0 GiB is available here" in err
@@ -102,7 +103,7 @@ def test_render_policy_refuses_a_video_it_cannot_write_before_rendering(load_scr
     def forbidden(*args, **kwargs):
         raise AssertionError("rendered before the refusal")
 
-    monkeypatch.setattr(recipe, "render_rollout", forbidden)
+    monkeypatch.setattr(render, "render", forbidden)
     argv = ["--checkpoint", str(garbage), "--out", str(tmp_path / "frames")]
     err = one_line_refusal(recipe.main, [*argv, "--video", "walk.mp4"], capsys)
     assert "--video walk.mp4 needs imageio-ffmpeg: pip install imageio-ffmpeg" in err
@@ -110,8 +111,8 @@ def test_render_policy_refuses_a_video_it_cannot_write_before_rendering(load_scr
     assert list(tmp_path.iterdir()) == [garbage]
 
 
-def test_the_strip_shows_each_frame_once_when_it_asks_for_more(load_script):
-    picks = load_script("recipes/render_policy.py").strip_picks
+def test_the_strip_shows_each_frame_once_when_it_asks_for_more():
+    picks = render.strip_picks
     assert picks(4, 8) == [0, 1, 2, 3]
     assert picks(10, 3) == [0, 4, 9] and picks(1, 8) == [0]
 

@@ -1,12 +1,12 @@
 """Preview pictures of the terrain: ``python -m glad_rl.envs.terrain.preview --out DIR [--seed 42]``.
 
 Writes ``layout_stage1.png``, ``layout_stage2.png`` (height as colour, levels and types labelled) and
-``course_a.png`` .. ``course_d.png`` (one instance each, start and finish lines marked).
+``course_a.png`` .. ``course_d.png`` (one instance each, start and finish lines marked); pictures that
+exist already are refused unless ``--force``.
 """
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import matplotlib
@@ -14,9 +14,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from glad_rl.cli import OneLineErrorParser, one_line_errors  # noqa: E402
 from glad_rl.envs.terrain.courses import COURSE_NAMES, make_test_course  # noqa: E402
 from glad_rl.envs.terrain.grid import HeightGrid  # noqa: E402
 from glad_rl.envs.terrain.layout import TerrainLayout  # noqa: E402
+from glad_rl.outputs import FORCE_HELP, refuse_existing  # noqa: E402
 
 
 def _show(ax, grid: HeightGrid, stride: int, vmin: float, vmax: float):
@@ -60,15 +62,23 @@ def plot_course(name: str, seed: int, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    prog = "glad_rl.envs.terrain.preview"
+    parser = OneLineErrorParser(prog=prog, description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="output folder for the PNGs")
     parser.add_argument("--seed", type=int, default=42, help="terrain seed (paper: 42)")
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = parser.parse_args(argv)
+    layouts = {stage: args.out / f"layout_stage{stage}.png" for stage in (1, 2)}
+    courses = {name: args.out / f"course_{name}.png" for name in COURSE_NAMES}
+    with one_line_errors(prog):
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a file, not a directory; pass a directory")
+        refuse_existing("--out", args.out, [*layouts.values(), *courses.values()], args.force)
     args.out.mkdir(parents=True, exist_ok=True)
-    for stage in (1, 2):
-        plot_layout(TerrainLayout(stage, args.seed), args.out / f"layout_stage{stage}.png")
-    for name in COURSE_NAMES:
-        plot_course(name, args.seed, args.out / f"course_{name}.png")
+    for stage, path in layouts.items():
+        plot_layout(TerrainLayout(stage, args.seed), path)
+    for name, path in courses.items():
+        plot_course(name, args.seed, path)
     print(f"wrote previews to {args.out}")
 
 
