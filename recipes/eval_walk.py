@@ -1,7 +1,7 @@
 """Locomotion-quality check of a checkpoint: forward speed, tracking error, yaw drift, falls, distance,
 foot air time and stance slip at fixed forward commands (``glad_rl.eval.walk``).
 
-    python recipes/eval_walk.py --checkpoint checkpoints/glad_s1_flat.pt --out runs/walk   # 64 robots, flat
+    python recipes/eval_walk.py --checkpoint runs/glad_s1/checkpoints/last.pt --out runs/walk  # 64 robots
     python recipes/eval_walk.py --checkpoint CKPT --terrain layout --level 3 --backend warp --device cuda \\
         --out runs/walk_l3
 

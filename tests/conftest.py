@@ -21,6 +21,19 @@ def one_torch_thread():
     torch.set_num_threads(n)
 
 
+@pytest.fixture
+def forbid(monkeypatch):
+    """``forbid(module, "name", ...)``: calling any named function fails the test (a refusal comes first)."""
+    def apply(*pairs):
+        def forbidden(*args, **kwargs):
+            raise AssertionError("work started before the refusal")
+
+        for owner, name in zip(pairs[::2], pairs[1::2], strict=True):
+            monkeypatch.setattr(owner, name, forbidden)
+
+    return apply
+
+
 @pytest.fixture(scope="session")
 def load_script():
     """``load_script("recipes/ppo_glad.py")``: a script of the repository imported as a module by path."""

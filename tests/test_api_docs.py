@@ -49,15 +49,20 @@ def _robot_side(tmp_path: Path) -> dict:
             "map_33x21x3": np.concatenate((grid, np.full((*grid.shape[:2], 1), -0.75, np.float32)), -1)}
 
 
-def test_readme_python_blocks_run(tmp_path, monkeypatch, one_torch_thread):
+@pytest.mark.parametrize("doc", ["README.md", "docs/USAGE.md"])
+def test_readme_python_blocks_run(doc, tmp_path, monkeypatch, one_torch_thread):
+    """Run from a clone's root, as a reader would: the shipped checkpoints/ is there."""
+    (tmp_path / "checkpoints").symlink_to(ROOT / "checkpoints")
     monkeypatch.chdir(tmp_path)
-    blocks = _blocks(ROOT / "README.md", "python")
+    blocks = _blocks(ROOT / doc, "python")
     assert len(blocks) >= 2
     for i, code in enumerate(blocks):
         namespace = _robot_side(tmp_path) if "policy.onnx" in code else {}
-        exec(compile(code, f"README.md python block {i}", "exec"), namespace)
+        exec(compile(code, f"{doc} python block {i}", "exec"), namespace)
         if "PolicyRunner" in code:
             assert len(namespace["sent"]) == 1  # the block ran one control step
+        if "rehearse(" in code:
+            assert not namespace["result"].fell  # the shipped policy, used for what it does: it stands
 
 
 def test_api_doc_command_lines_parse(load_script):

@@ -121,18 +121,13 @@ def _refusal(main, argv, capsys) -> str:
 
 
 @pytest.fixture
-def nothing_runs(monkeypatch):
+def nothing_runs(forbid):
     """Building an env, exporting or rendering fails the test: a refusal comes before any work."""
     import glad_rl.deploy
     import glad_rl.envs
     from glad_rl.commands import render
 
-    def forbidden(*args, **kwargs):
-        raise AssertionError("work started before the refusal")
-
-    monkeypatch.setattr(glad_rl.envs, "make_env", forbidden)
-    monkeypatch.setattr(glad_rl.deploy, "export_policy", forbidden)
-    monkeypatch.setattr(render, "render", forbidden)
+    forbid(glad_rl.envs, "make_env", glad_rl.deploy, "export_policy", render, "render")
 
 
 #: recipe -> (argv with {tmp} for the test folder, outputs made first). Every recipe with --out is here

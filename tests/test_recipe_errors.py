@@ -31,14 +31,11 @@ def one_line_refusal(main, argv, capsys) -> str:
 
 
 @pytest.fixture
-def no_env_built(monkeypatch):
+def no_env_built(forbid):
     """Building an env fails the test: the refusal must come before any."""
     import glad_rl.envs
 
-    def forbidden(*args, **kwargs):
-        raise AssertionError("an env was built before the refusal")
-
-    monkeypatch.setattr(glad_rl.envs, "make_env", forbidden)
+    forbid(glad_rl.envs, "make_env")
 
 
 @pytest.mark.parametrize("script", ["recipes/eval_glad.py", "recipes/plot_attention.py"])
@@ -95,15 +92,11 @@ def test_eval_walk_refuses_an_out_that_is_a_file_before_evaluating(load_script, 
 
 
 def test_render_policy_refuses_a_video_it_cannot_write_before_rendering(load_script, garbage, tmp_path,
-                                                                       capsys, monkeypatch):
+                                                                       capsys, monkeypatch, forbid):
     recipe = load_script("recipes/render_policy.py")
     monkeypatch.setenv("MUJOCO_GL", "egl")
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # not installed
-
-    def forbidden(*args, **kwargs):
-        raise AssertionError("rendered before the refusal")
-
-    monkeypatch.setattr(render, "render", forbidden)
+    forbid(render, "render")
     argv = ["--checkpoint", str(garbage), "--out", str(tmp_path / "frames")]
     err = one_line_refusal(recipe.main, [*argv, "--video", "walk.mp4"], capsys)
     assert "--video walk.mp4 needs imageio-ffmpeg: pip install imageio-ffmpeg" in err

@@ -66,6 +66,21 @@ def test_the_probe_names_why_a_backend_fails():
     assert why.startswith("RuntimeError: invalid value for environment variable MUJOCO_GL"), why
 
 
+def test_a_machine_without_opengl_gets_one_line_and_no_folder(load_script, tmp_path, monkeypatch, capsys):
+    import glad_rl.envs.gl
+
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(glad_rl.envs.gl, "gl_failure", lambda backend: f"{backend}: library not found")
+    argv = ["--checkpoint", str(SHIPPED), "--out", str(tmp_path / "r")]
+    with pytest.raises(SystemExit) as exit_info:
+        load_script("recipes/render_policy.py").main(argv)
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("render_policy.py: error: no offscreen OpenGL renders here (egl: egl: library not")
+    assert err.endswith("install one: apt-get install libegl1 libegl-mesa0 (egl) or libosmesa6 (osmesa)\n")
+    assert list(tmp_path.iterdir()) == [] and "MUJOCO_GL" not in os.environ
+
+
 @pytest.mark.slow
 def test_a_render_without_a_gpu_replaces_only_its_own_earlier_frames(tmp_path):
     """The recipe in a fresh interpreter with no MUJOCO_GL (it picks one), with --force into an --out that

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -231,16 +232,26 @@ def test_progress_shows_no_nan_before_an_episode_finished():
     assert progress_fields(metrics)["ep_len"] == "n/a"
 
 
-def test_help_and_readme_agree_on_resume_flags_and_compile_math(load_script):
+def test_help_and_docs_agree_on_out_resume_flags_and_compile_math(load_script):
+    """One statement of each, said alike by --help and the docs; the compile's duration is a measured
+    figure of docs/BENCHMARKS.md alone."""
+    from glad_rl.training.flags import OUT_RULE
+
     readme = " ".join((ROOT / "README.md").read_text().split())
-    assert f"only {', '.join(RESUME_FLAGS)} may change" in readme
+    usage = " ".join((ROOT / "docs" / "USAGE.md").read_text().split())
+    assert f"only {', '.join(RESUME_FLAGS)} may change" in usage
     assert RESUME_FLAGS == ("--iterations", "--out", "--checkpoint-every", "--keep-last", "--keep-every",
                             "--logger", "--compile-math")
     parser_help = _help_text(load_script("recipes/ppo_glad.py"))
     assert f"only {', '.join(RESUME_FLAGS)} may change" in parser_help
     compile_math = parser_help.split("--compile-math torch.compile")[1].split("--no-progress")[0]
     assert "docs/BENCHMARKS.md" in compile_math and not any(c.isdigit() for c in compile_math), compile_math
-    assert "38 s of compile" in readme
+    for doc in (readme, usage, " ".join((ROOT / "docs" / "API.md").read_text().split())):
+        assert not re.search(r"\d+ s (of )?compil", doc) and "docs/BENCHMARKS.md" in doc
+    benchmarks = (ROOT / "docs" / "BENCHMARKS.md").read_text()
+    assert re.search(r"--compile-math.*compile", benchmarks[:benchmarks.index("## Record")])
+    out_help = parser_help.split(" --out OUT ")[1].split(" --checkpoint-every")[0]
+    assert OUT_RULE in out_help and f"must be {OUT_RULE}" in readme and OUT_RULE in usage
 
 
 def _help_text(recipe) -> str:
@@ -292,7 +303,8 @@ def test_counts_read_right():
 
 def test_timings_are_in_the_docs_not_in_the_help():
     """The README (a doc) says how long the demo takes; the recipe's --help description says what it does."""
-    doc = " ".join(ast.get_docstring(ast.parse((ROOT / "recipes" / "ppo_glad.py").read_text())).split())
+    source = (ROOT / "glad_rl" / "commands" / "train.py").read_text()  # the recipe's --help description
+    doc = " ".join(ast.get_docstring(ast.parse(source)).split())
     readme = " ".join((ROOT / "README.md").read_text().split())
     assert "It takes about 10 s on 2 idle cores and over a minute when other jobs keep them busy" in readme
     assert " s on " not in doc and "minute" not in doc and "H200" not in doc and "H100" not in doc

@@ -42,14 +42,18 @@ def gl_failure(backend: str) -> str | None:
     return lines[-1] if lines else f"exit status {proc.returncode}"
 
 
-def choose_gl(environ: MutableMapping[str, str] = os.environ,
-              failure: Callable[[str], str | None] = gl_failure) -> str:
-    """The ``MUJOCO_GL`` to render with, set in ``environ`` (with ``PYOPENGL_PLATFORM``).
+def choose_gl(environ: MutableMapping[str, str] | None = None,
+              failure: Callable[[str], str | None] | None = None) -> str:
+    """The ``MUJOCO_GL`` to render with, set in ``environ`` (default ``os.environ``; with
+    ``PYOPENGL_PLATFORM``).
 
     A ``MUJOCO_GL`` already set is kept when it renders; otherwise (or unset) the first of
-    :data:`GL_BACKENDS` that renders is taken. Raises ValueError, one line naming what to install, when
-    none does. Call it before MuJoCo is imported: the choice binds at that import.
+    :data:`GL_BACKENDS` that renders is taken, as ``failure`` (default :func:`gl_failure`) finds. Raises
+    ValueError, one line naming what to install, when none does. Call it before MuJoCo is imported: the
+    choice binds at that import.
     """
+    environ = os.environ if environ is None else environ
+    failure = gl_failure if failure is None else failure
     given = environ.get("MUJOCO_GL", "").strip().lower()
     tried = {}
     for backend in dict.fromkeys([given] if given else [*GL_BACKENDS]):

@@ -23,8 +23,8 @@ OUT_RULE = ("new, empty, or a run that saved no checkpoint (a folder holding any
             "run never deletes a file it did not write)")
 #: What --compile-math prints before its compile, the one silent pause of a run.
 COMPILE_MATH_NOTE = ("--compile-math: torch.compile compiles the env's step math (state read, observations, "
-                     "rewards, terminations) before the first iteration; that takes about a minute on 2 CPU "
-                     "cores (docs/BENCHMARKS.md)")
+                     "rewards, terminations) before the first iteration, for about a minute on 2 CPU cores "
+                     "(longer on a busy machine, less once inductor's cache holds it; docs/BENCHMARKS.md)")
 #: Flags of how the process runs, not of the config.
 LAUNCH_FLAGS = ("paper_scale", "no_progress", "distributed", "rewind")
 PPO_FLAGS = {f.name: f.type for f in dataclasses.fields(PPOConfig)}
