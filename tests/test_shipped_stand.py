@@ -43,6 +43,22 @@ def test_exported_stand_policy_stays_up_five_seconds_on_plain_mujoco(exported):
     np.testing.assert_array_equal(first.base_xy, again.base_xy)
 
 
+def test_the_rehearse_command_says_it_stood_and_refuses_a_broken_model(exported, load_script, tmp_path,
+                                                                       capsys):
+    rehearse_command = load_script("recipes/rehearse_policy.py").main
+    assert rehearse_command(["--policy", str(exported.onnx_path), "--seconds", "1"]) == 0
+    said = f"{exported.onnx_path} on plain MuJoCo at command (0.0, 0.0, 0.0): stayed up for 1.0 s"
+    assert capsys.readouterr().out.startswith(said)
+    broken = tmp_path / "broken.onnx"
+    broken.write_bytes(b"not an onnx model")
+    broken.with_suffix(".json").write_text(exported.sidecar_path.read_text())
+    with pytest.raises(SystemExit) as exit_info:
+        rehearse_command(["--policy", str(broken)])
+    err = capsys.readouterr().err
+    assert exit_info.value.code == 2 and err.count("\n") == 1
+    assert err.startswith(f"rehearse_policy.py: error: cannot load the ONNX model '{broken}': ")
+
+
 def test_shipped_stand_policy_resumes_as_a_new_run_never_in_the_repository(tmp_path, load_script, monkeypatch,
                                                                          capsys):
     """The README's command from a repository's root: a shipped checkpoint is part of no run, so it

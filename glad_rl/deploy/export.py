@@ -54,14 +54,20 @@ def sidecar_path(onnx_path: str | os.PathLike) -> Path:
 
 
 def make_session(onnx_path: str | os.PathLike, threads: int = 1, providers: list[str] | None = None):
-    """An ``onnxruntime.InferenceSession`` on ``threads`` intra-op threads (1: one CPU core)."""
+    """An ``onnxruntime.InferenceSession`` on ``threads`` intra-op threads (1: one CPU core); ValueError
+    naming the file where onnxruntime cannot load it."""
     import onnxruntime as ort
+    from onnxruntime.capi.onnxruntime_pybind11_state import Fail, InvalidGraph, InvalidProtobuf, NoSuchFile
 
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
     opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    return ort.InferenceSession(str(onnx_path), opts, providers=providers or ["CPUExecutionProvider"])
+    try:
+        return ort.InferenceSession(str(onnx_path), opts, providers=providers or ["CPUExecutionProvider"])
+    except (Fail, InvalidGraph, InvalidProtobuf, NoSuchFile) as err:
+        why = str(err).splitlines()[0]
+        raise ValueError(f"cannot load the ONNX model {str(onnx_path)!r}: {why}") from None
 
 
 def onnx_actions(session, proprio: np.ndarray, height_map: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
