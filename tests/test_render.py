@@ -81,6 +81,17 @@ def test_a_machine_without_opengl_gets_one_line_and_no_folder(load_script, tmp_p
     assert list(tmp_path.iterdir()) == [] and "MUJOCO_GL" not in os.environ
 
 
+def test_the_video_is_a_file_inside_out(capsys):
+    from glad_rl.commands import render
+
+    argv = ["--checkpoint", "c.pt", "--out", "runs/r"]
+    assert render.parse_args([*argv, "--video", "walk.mp4"]).video == Path("walk.mp4")
+    with pytest.raises(SystemExit):
+        render.parse_args([*argv, "--video", "docs/img/walk.gif"])
+    assert capsys.readouterr().err == ("glad-render: error: --video names the video file inside --out, e.g. "
+                                       "--video walk.gif; got docs/img/walk.gif (see --help)\n")
+
+
 @pytest.mark.slow
 def test_a_render_without_a_gpu_replaces_only_its_own_earlier_frames(tmp_path):
     """The recipe in a fresh interpreter with no MUJOCO_GL (it picks one), with --force into an --out that
