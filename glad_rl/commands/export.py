@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, one_line_errors
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, error
 from glad_rl.outputs import FORCE_HELP, refuse_existing
 
 PROG = "glad-export"
@@ -40,7 +40,7 @@ def parse_args(argv: list[str] | None = None, prog: str = PROG) -> argparse.Name
 def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     args = parse_args(argv, prog)
     outputs = [Path(args.out), Path(args.out).with_suffix(".json")]  # glad_rl.deploy.sidecar_path
-    with one_line_errors(prog, FileNotFoundError):
+    try:
         refuse_existing("--out", args.out, outputs, args.force)
         from glad_rl.deploy import export_policy
 
@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
                 if _stamp(p) != before[p]:
                     p.unlink(missing_ok=True)
             raise
+    except (ValueError, FileNotFoundError) as err:
+        return error(prog, str(err))
     meta = result.metadata
     print(f"wrote {result.onnx_path} and {result.sidecar_path}: encoder {meta['encoder']}, K={meta['k']}, "
           f"max |onnxruntime - torch| = {meta['parity']['max_abs_diff']:.2e} on {meta['parity']['samples']} "
