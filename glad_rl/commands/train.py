@@ -1,8 +1,8 @@
 """Train a G1 perceptive-locomotion policy with PPO (paper: "Training Details").
 
 With no flags: a small demo on the CPU (4 envs, 5 iterations, flat ground) that writes runs/demo. --out
-must be new, empty or a run of this recipe; one that holds a checkpoint is refused (continue it with
---resume, or pick another --out), and so is a run another process is training.
+must be new, empty, or a run that saved no checkpoint; one that holds a checkpoint is refused (continue it
+with --resume, or pick another --out), and so is a run another process is training.
 
 Paper scale on one GPU (4096 envs, 10,000 iterations per stage, seed 42), stage 1 then stage 2:
 
