@@ -31,3 +31,12 @@ def load_script():
         return module
 
     return load
+
+
+@pytest.fixture(scope="session")
+def shipped_stand_export(tmp_path_factory):
+    """``checkpoints/g1_stand_cpu.pt`` exported once per session (ExportResult: .onnx + .json sidecar)."""
+    from glad_rl.deploy import export_policy
+
+    return export_policy(ROOT / "checkpoints" / "g1_stand_cpu.pt",
+                         tmp_path_factory.mktemp("stand") / "g1_stand_cpu.onnx")

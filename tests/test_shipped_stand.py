@@ -9,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from glad_rl.deploy import export_policy
 from glad_rl.deploy.rehearsal import rehearse
 from glad_rl.training import load_checkpoint, load_policy
 
@@ -18,8 +17,8 @@ SHIPPED = CHECKPOINTS / "g1_stand_cpu.pt"
 
 
 @pytest.fixture(scope="module")
-def exported(tmp_path_factory):
-    return export_policy(SHIPPED, tmp_path_factory.mktemp("stand") / "g1_stand_cpu.onnx")
+def exported(shipped_stand_export):
+    return shipped_stand_export
 
 
 def test_shipped_stand_policy_is_stripped_and_says_how_it_was_trained():

@@ -20,7 +20,7 @@ from glad_rl.deploy.runner import PolicyRunner, RobotState
 from glad_rl.envs.config import TerminationConfig, env_config_from_dict
 from glad_rl.envs.robots import g1
 
-__all__ = ["RehearsalResult", "rehearse"]
+__all__ = ["RehearsalResult", "flat_ground_map", "rehearse", "standing_g1"]
 
 
 @dataclass
@@ -35,10 +35,19 @@ class RehearsalResult:
     base_xy: np.ndarray
 
 
-def _flat_ground_map(runner: PolicyRunner, base_z: float) -> np.ndarray:
-    """The (33, 21, 3) base-frame map of flat ground at z = 0: nominal cell xy, height minus base z."""
-    grid = runner.map_grid_xy
-    return np.concatenate([grid, np.full((*grid.shape[:2], 1), -base_z, np.float32)], axis=-1)
+def flat_ground_map(grid_xy: np.ndarray, base_z: float) -> np.ndarray:
+    """The (33, 21, 3) base-frame map of flat ground at z = 0: the nominal cell xy ``grid_xy`` (33, 21, 2),
+    height minus base z."""
+    return np.concatenate([grid_xy, np.full((*grid_xy.shape[:2], 1), -base_z, np.float32)], axis=-1)
+
+
+def standing_g1(model: mujoco.MjModel) -> mujoco.MjData:
+    """A G1 in the stand pose at rest facing +x, feet just touching flat ground (as the env spawns)."""
+    data = mujoco.MjData(model)
+    data.qpos[:] = g1.STAND_QPOS
+    data.qpos[2] += g1.SPAWN_CLEARANCE
+    mujoco.mj_forward(model, data)
+    return data
 
 
 def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: float = 5.0,
@@ -56,10 +65,7 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
     control = runner.meta["control"]
     model = g1.build_model(None, timestep=control["sim_timestep_s"],
                            pd_natural_freq_hz=runner.meta["pd_gains"]["natural_freq_hz"])
-    data = mujoco.MjData(model)
-    data.qpos[:] = g1.STAND_QPOS
-    data.qpos[2] += g1.SPAWN_CLEARANCE  # feet just touching, as the env spawns
-    mujoco.mj_forward(model, data)
+    data = standing_g1(model)
     runner.reset()
     steps = int(round(seconds / control["dt_s"]))
     path = [data.qpos[:2].copy()]
@@ -67,7 +73,7 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
     for _ in range(steps):
         state = RobotState(base_quat_wxyz=data.qpos[3:7], base_ang_vel_b=data.qvel[3:6],
                            joint_pos=data.qpos[7:], joint_vel=data.qvel[6:])
-        out = runner.step(state, command, _flat_ground_map(runner, float(data.qpos[2])))
+        out = runner.step(state, command, flat_ground_map(runner.map_grid_xy, float(data.qpos[2])))
         data.ctrl[:] = out.joint_targets
         mujoco.mj_step(model, data, nstep=int(control["decimation"]))
         path.append(data.qpos[:2].copy())

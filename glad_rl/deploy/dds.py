@@ -1,0 +1,125 @@
+"""Cyclone DDS set-up for the G1: a participant on one network interface, readers that note when each sample
+arrived, and the Cyclone XML configurations (the robot's interface, or a loopback-only one for tests).
+
+Why Cyclone DDS 0.10.2 (C library) with the ``cyclonedds`` 0.10.2 Python binding: it is what Unitree's SDKs
+pin (``unitree_sdk2_python``'s ``setup.py``: ``cyclonedds==0.10.2``; ``unitree_sdk2`` ships Cyclone 0.10.2),
+so it is what the robot's own processes speak. A cyclonedds 11 participant peered with a Cyclone 0.10.2 one
+crashed the 0.10.2 side (a NULL dereference in its type-lookup reply handling), so a newer binding could take
+down processes on the robot. ``far-unitree-sdk`` (Unitree's C++ SDK on Cyclone 0.10.2) hides what the
+safety checks need (``tick``, the state's CRC, when a state arrived) and fixes the domain at 0.
+
+The 0.10.2 binding has no wheel for Python >= 3.11: it is built from its sdist against an installed Cyclone
+0.10.2 (``CYCLONEDDS_HOME``; Debian 12 ships it as ``cyclonedds-dev``); see the README's "On a real G1".
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from xml.sax.saxutils import quoteattr
+
+from cyclonedds.core import Listener
+from cyclonedds.domain import Domain, DomainParticipant
+from cyclonedds.pub import DataWriter
+from cyclonedds.sub import DataReader
+from cyclonedds.topic import Topic
+
+from glad_rl.deploy.cdr import take_raw
+
+__all__ = [
+    "LOWSTATE_TOPIC",
+    "LOWCMD_TOPIC",
+    "MAP_TOPIC",
+    "ROBOT_DOMAIN",
+    "interface_config",
+    "loopback_config",
+    "DdsNode",
+    "Latest",
+]
+
+LOWSTATE_TOPIC = "rt/lowstate"
+LOWCMD_TOPIC = "rt/lowcmd"
+MAP_TOPIC = "glad/height_map"
+#: The domain Unitree's robots use (``ChannelFactoryInitialize(0, ...)`` in every Unitree example).
+ROBOT_DOMAIN = 0
+
+
+def interface_config(interface: str) -> str:
+    """The Cyclone XML Unitree's Python SDK uses (``ChannelConfigHasInterface``): one named interface."""
+    return (
+        '<CycloneDDS><Domain Id="any"><General><Interfaces>'
+        f'<NetworkInterface name={quoteattr(interface)} priority="default" multicast="default"/>'
+        "</Interfaces></General></Domain></CycloneDDS>"
+    )
+
+
+def loopback_config(max_participants: int = 8) -> str:
+    """Cyclone XML for talking to this machine only: interface ``lo``, multicast off, unicast discovery to
+    127.0.0.1 for up to ``max_participants`` participants (one port each)."""
+    return (
+        '<CycloneDDS><Domain Id="any"><General><Interfaces><NetworkInterface name="lo"/></Interfaces>'
+        "<AllowMulticast>false</AllowMulticast></General><Discovery><ParticipantIndex>auto"
+        f"</ParticipantIndex><MaxAutoParticipantIndex>{max_participants}</MaxAutoParticipantIndex>"
+        '<Peers><Peer address="127.0.0.1"/></Peers></Discovery></Domain></CycloneDDS>'
+    )
+
+
+class Latest:
+    """The newest sample of a topic and the local time (s, ``time.monotonic``) it arrived; thread-safe."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.sample, self.received_s, self.count = None, None, 0
+
+    def put(self, sample, received_s: float) -> None:
+        with self._lock:
+            self.sample, self.received_s, self.count = sample, received_s, self.count + 1
+
+    def get(self) -> tuple[object, float | None]:
+        with self._lock:
+            return self.sample, self.received_s
+
+
+class DdsNode:
+    """One DDS participant in ``domain_id`` configured by ``config`` (XML); readers and writers on it.
+
+    Default QoS on both ends, as Unitree's SDK channels use (reliable writers, best-effort readers).
+    """
+
+    def __init__(self, domain_id: int, config: str):
+        self.domain = Domain(domain_id, config)
+        self.participant = DomainParticipant(domain_id)
+        self._topics: dict[str, Topic] = {}
+        self._entities: list = []
+
+    def _topic(self, name: str, msg_type) -> Topic:
+        if name not in self._topics:
+            self._topics[name] = Topic(self.participant, name, msg_type)
+        return self._topics[name]
+
+    def writer(self, name: str, msg_type) -> DataWriter:
+        writer = DataWriter(self.participant, self._topic(name, msg_type))
+        self._entities.append(writer)
+        return writer
+
+    def reader(
+        self, name: str, msg_type, on_sample: Callable[[object, float], None], raw: bool = False
+    ) -> DataReader:
+        """A reader that calls ``on_sample(sample, arrival_s)`` on Cyclone's thread for every sample (with
+        ``raw``, the serialized bytes: see :mod:`glad_rl.deploy.cdr`)."""
+
+        def on_data_available(reader):
+            if reader is None:  # the reader is being deleted
+                return
+            now = time.monotonic()
+            for sample in take_raw(reader) if raw else reader.take(N=64):
+                on_sample(sample, now)
+
+        reader = DataReader(
+            self.participant,
+            self._topic(name, msg_type),
+            listener=Listener(on_data_available=on_data_available),
+        )
+        self._entities.append(reader)  # alive as long as the node: no deletion races a callback
+        return reader

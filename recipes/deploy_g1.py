@@ -1,0 +1,100 @@
+"""Run an exported policy on a Unitree G1 through its DDS interface (rt/lowstate in, rt/lowcmd out, 50 Hz).
+
+    python recipes/deploy_g1.py --policy policy.onnx --interface enp3s0      # a real G1 (domain 0)
+    python recipes/deploy_g1.py --policy policy.onnx --sim --seconds 20      # the simulated G1 on loopback
+
+On the robot: zero torque first; Enter (or start on the remote) ramps to the stand pose in --ramp-s; Enter
+again (or A) hands over to the policy. Ctrl-C (or select) is an e-stop: damping, for good; a second Ctrl-C
+exits. The map comes from the glad/height_map topic (the simulated G1 publishes the ground truth); without a
+fresh map the bridge does not run the policy (damping). See the README's "On a real G1".
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import threading
+import time
+from pathlib import Path
+
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail
+
+PROG = "deploy_g1.py"
+SIM_DOMAIN = 1  # unitree_mujoco's simulator uses domain 1 on lo
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = OneLineErrorParser(
+        prog=PROG, description=__doc__.split("\n\n")[0], formatter_class=DefaultsHelpFormatter
+    )
+    p.add_argument(
+        "--policy", required=True, help="policy.onnx from recipes/export_policy.py (its .json beside it)"
+    )
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--interface", help="network interface wired to the robot (ip link; e.g. enp3s0)")
+    where.add_argument(
+        "--sim", action="store_true", help="start the simulated G1 (loopback, domain 1) instead"
+    )
+    p.add_argument("--ramp-s", type=float, default=2.0, help="start-up ramp to the stand pose, s")
+    p.add_argument("--state-timeout-s", type=float, default=0.1, help="damping when lowstate is older, s")
+    p.add_argument("--map-timeout-s", type=float, default=0.2, help="damping when the map is older, s")
+    p.add_argument(
+        "--seconds", type=float, default=None, help="stop after this long (default: run until Ctrl-C)"
+    )
+    args = p.parse_args(argv)
+    if not Path(args.policy).is_file():
+        fail(PROG, f"--policy {args.policy}: no such file")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+
+    try:
+        from glad_rl.deploy import PolicyRunner
+        from glad_rl.deploy.dds import ROBOT_DOMAIN, DdsNode, interface_config, loopback_config
+        from glad_rl.deploy.g1_bridge import DdsMapSource, G1Bridge
+        from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig
+    except ImportError as err:
+        fail(PROG, f"{err}; install the g1 extra (README, 'On a real G1')")
+    try:
+        runner = PolicyRunner(args.policy)
+        safety = SafetyConfig(
+            ramp_s=args.ramp_s, state_timeout_s=args.state_timeout_s, map_timeout_s=args.map_timeout_s
+        )
+        controller = G1Controller(runner, safety, auto_advance=args.sim)
+    except ValueError as err:
+        fail(PROG, str(err))
+    sim = None
+    if args.sim:
+        from glad_rl.deploy.g1_sim import SimConfig, SimProcess
+
+        config = loopback_config()
+        sim = SimProcess(SimConfig(SIM_DOMAIN, config, tuple(map(tuple, runner.map_grid_xy.tolist()))))
+        node = DdsNode(SIM_DOMAIN, config)
+    else:
+        node = DdsNode(ROBOT_DOMAIN, interface_config(args.interface))
+    bridge = G1Bridge(node, controller, DdsMapSource(node))
+    if not args.sim:
+
+        def keys():
+            for _ in sys.stdin:
+                bridge.advance()
+
+        threading.Thread(target=keys, daemon=True).start()
+        print(
+            "zero torque. Enter: ramp to the stand pose; Enter again: the policy; Ctrl-C: e-stop", flush=True
+        )
+    with bridge.signals_estop():
+        bridge.start()
+        if sim is not None and bridge.wait_for_phase("policy", 30.0):
+            sim.release()  # out of the gantry once the policy holds the robot
+        end = None if args.seconds is None else time.monotonic() + args.seconds
+        while bridge._thread.is_alive() and (end is None or time.monotonic() < end):
+            time.sleep(0.1)
+        bridge.stop()
+    print(f"ended in {bridge.phase} ({bridge.controller.reason or 'no fault'}): {bridge.timing_summary()}")
+    if sim is not None:
+        print(f"simulated G1: {sim.stats()['base_z']:.3f} m pelvis height")
+        sim.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
