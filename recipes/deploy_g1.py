@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         "--sim", action="store_true", help="start the simulated G1 (loopback, domain 1) instead"
     )
     p.add_argument("--ramp-s", type=float, default=2.0, help="start-up ramp to the stand pose, s")
-    p.add_argument("--state-timeout-s", type=float, default=0.1, help="damping when lowstate is older, s")
+    p.add_argument("--state-timeout-s", type=float, default=0.04, help="damping when lowstate is older, s")
     p.add_argument("--map-timeout-s", type=float, default=0.2, help="damping when the map is older, s")
     p.add_argument(
         "--seconds", type=float, default=None, help="stop after this long (default: run until Ctrl-C)"

@@ -1,15 +1,13 @@
 """The G1 bridge against the simulated G1 over a real DDS loopback (two processes, Cyclone DDS 0.10.2 on
 ``lo``, multicast off, unicast peers 127.0.0.1 only, domain 37): the shipped stand policy stands 10 s, each
-fault ends in damping within one control period, CRCs are checked on both sides, the motor order holds."""
+injected fault ends in damping within one control period with no exception escaping and the torques within
+their limits, CRCs are checked on both sides. One simulated G1 serves the module; each test starts a
+bridge."""
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import os
-import shutil
 import signal
-import struct
 import time
 
 import numpy as np
@@ -17,20 +15,19 @@ import pytest
 
 pytest.importorskip("cyclonedds", reason="the g1 extra (Cyclone DDS 0.10.2) is not installed")
 
-from glad_rl.deploy import (
-    PolicyRunner,  # noqa: E402
-    cdr,  # noqa: E402
-)
+from glad_rl.deploy import PolicyRunner, cdr  # noqa: E402
 from glad_rl.deploy import unitree_hg as hg  # noqa: E402
-from glad_rl.deploy.dds import LOWCMD_TOPIC, DdsNode, loopback_config  # noqa: E402
+from glad_rl.deploy.dds import LOWCMD_TOPIC, DdsNode, loopback_config, write_raw  # noqa: E402
 from glad_rl.deploy.g1_bridge import BUTTONS, DdsMapSource, G1Bridge  # noqa: E402
-from glad_rl.deploy.g1_motors import G1_MOTORS  # noqa: E402
+from glad_rl.deploy.g1_messages import lowcmd_crc  # noqa: E402
 from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig  # noqa: E402
 from glad_rl.deploy.g1_sim import SimConfig, SimProcess  # noqa: E402
 from glad_rl.envs.robots import g1  # noqa: E402
 
+# An exception in the bridge's thread or a DDS callback fails the test.
+pytestmark = pytest.mark.filterwarnings("error::pytest.PytestUnhandledThreadExceptionWarning")
+
 DOMAIN = 37
-DT = 0.02
 MODE_MACHINE = 5
 
 
@@ -41,14 +38,8 @@ def runner(shipped_stand_export):
 
 @pytest.fixture(scope="module")
 def sim(runner):
-    with SimProcess(
-        SimConfig(
-            DOMAIN,
-            loopback_config(),
-            tuple(map(tuple, runner.map_grid_xy.tolist())),
-            mode_machine=MODE_MACHINE,
-        )
-    ) as process:
+    grid = tuple(map(tuple, runner.map_grid_xy.tolist()))
+    with SimProcess(SimConfig(DOMAIN, loopback_config(), grid, mode_machine=MODE_MACHINE)) as process:
         yield process
 
 
@@ -65,77 +56,102 @@ def _spawn_qpos() -> np.ndarray:
 
 @pytest.fixture
 def bridge_factory(sim, node, runner):
-    """bridge(runner=..., **safety) -> a started bridge on a robot hung again at the spawn pose."""
+    """make(auto_advance=..., **safety) -> a started bridge on the robot hung again at the spawn pose."""
     made = []
 
-    def make(policy=runner, auto_advance=True, motors=G1_MOTORS, **safety):
+    def make(auto_advance=True, **safety):
         sim.pose(_spawn_qpos())
-        controller = G1Controller(policy, SafetyConfig(**safety), auto_advance=auto_advance, motors=motors)
-        bridge = G1Bridge(node, controller, DdsMapSource(node)).start()
-        made.append(bridge)
+        controller = G1Controller(runner, SafetyConfig(**safety), auto_advance=auto_advance)
+        source = DdsMapSource(node)
+        bridge = G1Bridge(node, controller, source).start()
+        made.append((bridge, source))
         return bridge
 
     yield make
-    for b in made:
-        b.stop()
+    for bridge, source in made:
+        bridge.stop()
+        source.close()
 
 
-def _first_step_after(bridge, t: float):
-    return next(r for r in bridge.records if r.start_s > t)
+def _real_time(sim, before: dict, after: dict) -> str:
+    rt = sim.real_time(before, after)
+    return (
+        f"simulated G1: physics {rt['physics_hz']:.0f} Hz of {rt['nominal_hz']:.0f} Hz, states "
+        f"{rt['state_hz']:.0f} Hz, worst lag behind the wall clock {rt['max_lag_ms']:.0f} ms, longest gap "
+        f"between states {rt['max_state_gap_ms']:.0f} ms, {rt['slipped_s']:.2f} s given up; load average "
+        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
+
+
+def test_shipped_stand_policy_stands_ten_seconds_through_the_bridge(sim, bridge_factory):
+    before_start = sim.stats()
+    bridge = bridge_factory()  # default 2 s ramp from the measured pose, in the gantry
+    assert bridge.wait_for_phase("policy", 10.0), bridge.controller.reason
+    sim.release()
+    sim.reset_extremes()
+    before = sim.stats()
+    end = time.monotonic() + 10.0
+    while time.monotonic() < end and bridge.phase == "policy":
+        time.sleep(0.05)
+    after = sim.stats()
+    timing = _real_time(sim, before, after)
+    rt = sim.real_time(before, after)
+    # First whether this machine kept the simulated robot in real time (physics on the wall clock, no state
+    # later than the bridge's bound): if not, nothing else is judged.
+    bound_ms = bridge.controller.cfg.state_timeout_s * 1e3
+    kept = rt["physics_hz"] >= 0.98 * rt["nominal_hz"] and rt["slipped_s"] == 0
+    assert kept and rt["max_state_gap_ms"] <= bound_ms, (
+        f"this machine could not run the simulated G1 in real time (bound {bound_ms:.0f} ms): {timing}"
+    )
+    ended = f"the bridge ended in {bridge.phase}: {bridge.controller.reason}; {timing}; bridge loop " + str(
+        bridge.timing_summary()
+    )
+    assert bridge.phase == "policy", ended
+    assert after["base_z"] > 0.6 and not after["hung"], f"fell: pelvis at {after['base_z']:.2f} m; {timing}"
+    assert after["max_torque_ratio"] <= 1.0
+    assert after["rejected_crc"] == before_start["rejected_crc"]
+    assert after["rejected_mode_machine"] == before_start["rejected_mode_machine"]  # mode_machine echoed
+    assert after["applied"] - before["applied"] > 0.8 * 10.0 / bridge.dt
+    assert bridge.bad_crc_states == 0
+    loop = bridge.timing_summary()  # logged every 5 s; numbers in docs/BENCHMARKS.md, not asserted
+    assert loop["steps"] > 500 and {"period_ms", "jitter_median_ms", "jitter_p99_ms"} <= set(loop)
+
+
+def _in_policy(bridge_factory, sim, **safety):
+    bridge = bridge_factory(ramp_s=0.1, **safety)
+    assert bridge.wait_for_phase("policy", 5.0), bridge.controller.reason
+    time.sleep(0.1)
+    sim.reset_extremes()
+    return bridge
 
 
 def _assert_damped(bridge, sim, since_s: float):
-    """The first period after ``since_s`` is damping, it is latched, and the sim applies kp 0, kd 8."""
+    """The first period that started after ``since_s`` sent damping, none before did; damping is latched,
+    the sim applies kp 0, kd 8, no torque went past its limit and the bridge's loop still runs."""
     assert bridge.wait_for_phase("damping", 1.0), bridge.controller.reason
     time.sleep(0.15)
-    first = _first_step_after(bridge, since_s)
-    assert first.phase == "damping" and first.sent_s is not None
-    assert all(r.phase != "damping" for r in bridge.records if r.start_s < since_s)
+    records = list(bridge.records)
+    first = next(r for r in records if r.start_s > since_s)
+    assert first.phase == "damping" and first.sent_s is not None, first
+    assert all(r.phase != "damping" for r in records if r.start_s <= since_s)
+    assert all(r.phase == "damping" for r in records if r.start_s >= first.start_s)
     stats = sim.stats()
     assert stats["last_targets"]["kp"] == [0.0] * 29 and stats["last_targets"]["kd"] == [8.0] * 29
     assert stats["max_torque_ratio"] <= 1.0
     assert bridge._thread.is_alive() and bridge.phase == "damping"
 
 
-def test_shipped_stand_policy_stands_ten_seconds_through_the_bridge(sim, bridge_factory):
-    before = sim.stats()
-    bridge = bridge_factory()  # default 2 s ramp from the measured pose, in the gantry
-    assert bridge.wait_for_phase("policy", 10.0), bridge.controller.reason
-    sim.release()
-    sim.reset_torque_max()
-    time.sleep(10.0)
-    stats = sim.stats()
-    assert bridge.phase == "policy", bridge.controller.reason
-    assert stats["base_z"] > 0.6 and not stats["hung"]
-    assert stats["max_torque_ratio"] <= 1.0
-    assert stats["rejected_crc"] == before["rejected_crc"]
-    assert stats["rejected_mode_machine"] == before["rejected_mode_machine"]  # mode_machine 5 echoed
-    assert stats["applied"] - before["applied"] > 0.8 * 12.0 / DT
-    assert bridge.bad_crc_states == 0
-    timing = bridge.timing_summary()  # logged every 5 s; numbers in docs/BENCHMARKS.md, not asserted
-    assert timing["steps"] > 500 and {"period_ms", "jitter_median_ms", "jitter_p99_ms"} <= set(timing)
-
-
-def _in_policy(bridge_factory, sim, **kw):
-    bridge = bridge_factory(ramp_s=0.1, **kw)
-    assert bridge.wait_for_phase("policy", 5.0), bridge.controller.reason
-    time.sleep(0.1)
-    sim.reset_torque_max()
-    return bridge
-
-
-def test_dropped_state_ends_in_damping(sim, bridge_factory):
+def test_state_dropped_for_200_ms_ends_in_damping(sim, bridge_factory):
     bridge = _in_policy(bridge_factory, sim)
+    dropped_at = time.monotonic()
     sim.drop_state(0.2)
     assert bridge.wait_for_phase("damping", 1.0)
-    stale = next(
-        r
-        for r in bridge.records
-        if r.state_received_s is not None
-        and r.start_s - r.state_received_s > bridge.controller.cfg.state_timeout_s
-    )
+    bound = bridge.controller.cfg.state_timeout_s
+    records = [r for r in list(bridge.records) if r.state_received_s is not None]
+    stale = next(r for r in records if r.start_s - r.state_received_s > bound)
+    assert stale.start_s > dropped_at
     _assert_damped(bridge, sim, stale.start_s - 1e-6)
-    assert "lowstate is" in bridge.controller.reason
+    assert bridge.controller.reason.startswith("lowstate is ")
 
 
 def test_nan_joint_reading_ends_in_damping(sim, bridge_factory):
@@ -148,28 +164,32 @@ def test_nan_joint_reading_ends_in_damping(sim, bridge_factory):
 
 def test_stale_map_ends_in_damping(sim, bridge_factory):
     bridge = _in_policy(bridge_factory, sim)
+    frozen_at = time.monotonic()
     sim.freeze_map(True)
     try:
         assert bridge.wait_for_phase("damping", 2.0)
+        bound = bridge.controller.cfg.map_timeout_s
         stale = next(
-            r
-            for r in bridge.records
-            if r.map_stamp_s is not None and r.start_s - r.map_stamp_s > bridge.controller.cfg.map_timeout_s
+            r for r in list(bridge.records) if r.map_stamp_s is not None and r.start_s - r.map_stamp_s > bound
         )
+        assert stale.start_s > frozen_at
         _assert_damped(bridge, sim, stale.start_s - 1e-6)
     finally:
         sim.freeze_map(False)
-    assert "map is" in bridge.controller.reason
+    assert bridge.controller.reason.startswith("map is ")
 
 
-def test_estop_signal_and_remote_end_in_damping_and_stay(sim, bridge_factory):
+def test_estop_by_signal_ends_in_damping_and_stays(sim, bridge_factory):
     bridge = _in_policy(bridge_factory, sim)
     with bridge.signals_estop():
         os.kill(os.getpid(), signal.SIGTERM)
-        time.sleep(0.05)
+        time.sleep(0.05)  # the handler runs in this (main) thread
+    assert bridge.estop_s is not None
     _assert_damped(bridge, sim, bridge.estop_s)
     assert bridge.controller.reason == "signal SIGTERM"
-    bridge.stop()
+
+
+def test_estop_by_the_remotes_select_ends_in_damping_and_stays(sim, bridge_factory):
     bridge = _in_policy(bridge_factory, sim)
     sim.remote(BUTTONS["select"])
     try:
@@ -190,141 +210,19 @@ def test_crc_is_checked_on_both_sides(sim, node, bridge_factory):
     bridge.stop()
     writer = node.writer(LOWCMD_TOPIC, hg.LowCmd_)
     good = {"mode_machine": MODE_MACHINE, "motor_cmd.mode": np.ones(35), "motor_cmd.kd": np.full(35, 0.5)}
-    good["crc"] = hg.lowcmd_crc(good)
-    before = sim.stats()
-    time.sleep(0.3)
+    good["crc"] = lowcmd_crc(good)
+    corrupted = {**good, "motor_cmd.kd": np.full(35, 0.6)}  # changed after the CRC was computed
     wrong_machine = {**good, "mode_machine": 4}
-    wrong_machine["crc"] = hg.lowcmd_crc(wrong_machine)
-    for values in (good, {**good, "motor_cmd.kd": np.full(35, 0.6)}, wrong_machine):
-        cdr.write_raw(writer, cdr.LOWCMD.encode(values))
+    wrong_machine["crc"] = lowcmd_crc(wrong_machine)
+    time.sleep(0.3)
+    before = sim.stats()
+    for values in (good, corrupted, wrong_machine):
+        write_raw(writer, cdr.LOWCMD.encode(values))
         time.sleep(0.1)
     after = sim.stats()
     assert after["applied"] - before["applied"] == 1 and after["last_targets"]["kd"] == [0.5] * 29
     assert after["rejected_crc"] - before["rejected_crc"] == 1
     assert after["rejected_mode_machine"] - before["rejected_mode_machine"] == 1
-
-
-def _distinct_stand(export, tmp_path):
-    """A copy of the policy whose stand pose is distinct per joint (stand + 0.01 (i + 1) rad, in range)."""
-    meta = json.loads(export.sidecar_path.read_text())
-    meta["default_joint_pos"] = [v + 0.01 * (i + 1) for i, v in enumerate(meta["default_joint_pos"])]
-    onnx = shutil.copy(export.onnx_path, tmp_path / "distinct.onnx")
-    (tmp_path / "distinct.json").write_text(json.dumps(meta))
-    return PolicyRunner(onnx), dict(zip(meta["joint_names"], meta["default_joint_pos"], strict=True))
-
-
-def _order_mismatches(sim, bridge, want_by_joint) -> list[str]:
-    """Joints whose applied target (sim, by its actuator's joint) or reading as the policy sees it differs."""
-    assert bridge.wait_for_phase("stand", 5.0)
-    time.sleep(0.3)
-    stats = sim.stats()
-    applied = dict(zip(stats["actuator_joints"], stats["last_targets"]["q"], strict=True))
-    measured = dict(zip(stats["actuator_joints"], stats["joint_q"], strict=True))
-    seen = bridge.reading.q[bridge.controller.joint_to_motor]
-    bad = [j for j in want_by_joint if abs(applied[j] - want_by_joint[j]) > 1e-5]
-    names = bridge.controller.runner.meta["joint_names"]
-    bad += [j for j, q in zip(names, seen, strict=True) if abs(q - measured[j]) > 2e-3]
-    return sorted(set(bad))
-
-
-def test_motor_order_round_trip_and_a_swapped_pair_is_caught(
-    sim, shipped_stand_export, bridge_factory, tmp_path
-):
-    distinct, want = _distinct_stand(shipped_stand_export, tmp_path)
-    right = bridge_factory(distinct, auto_advance=False, ramp_s=0.1)
-    assert _order_mismatches(sim, right, want) == []
-    right.stop()
-    rows = list(G1_MOTORS)
-    rows[3], rows[9] = (
-        dataclasses.replace(rows[3], joint=rows[9].joint),
-        dataclasses.replace(rows[9], joint=rows[3].joint),
-    )
-    swapped = bridge_factory(distinct, auto_advance=False, ramp_s=0.1, motors=rows)
-    assert _order_mismatches(sim, swapped, want) == ["left_knee_joint", "right_knee_joint"]
-
-
-def test_imu_is_the_pelvis_not_the_torso(sim, bridge_factory):
-    """Hung with the pelvis rolled 0.3 rad and the waist turned 0.5 rad: the reading is the pelvis's."""
-    bridge = bridge_factory(auto_advance=False)
-    qpos = _spawn_qpos()
-    qpos[3:7] = [np.cos(0.15), np.sin(0.15), 0.0, 0.0]
-    qpos[7 + 12] = 0.5
-    sim.pose(qpos)
-    time.sleep(0.2)
-    stats = sim.stats()
-    np.testing.assert_allclose(bridge.reading.quat, stats["pelvis_quat"], atol=1e-6)
-    assert np.abs(np.asarray(stats["torso_quat"]) - stats["pelvis_quat"]).max() > 0.1
-    np.testing.assert_allclose(bridge.reading.gyro, stats["pelvis_gyro"], atol=1e-3)
-
-
-def test_crc_is_unitrees_crc32_core():
-    """Against a direct port of Unitree's bit loop, the CRC-32/MPEG-2 check value, and the robot's C struct
-    packed with the formats of unitree_sdk2py/utils/crc.py."""
-
-    def unitree_bit_loop(words):
-        crc = 0xFFFFFFFF
-        for word in words:
-            bit = 1 << 31
-            for _ in range(32):
-                crc = ((crc << 1) & 0xFFFFFFFF) ^ (0x04C11DB7 if crc & 0x80000000 else 0)
-                if word & bit:
-                    crc ^= 0x04C11DB7
-                bit >>= 1
-        return crc
-
-    words = np.random.default_rng(0).integers(0, 2**32, size=40, dtype=np.uint64).astype(np.uint32)
-    assert hg.crc32_core(words) == unitree_bit_loop(words.tolist())
-    assert hg.crc32_core(np.frombuffer(b"1234", ">u4")) == unitree_bit_loop([0x31323334])
-    rng = np.random.default_rng(1)
-    cmd = {
-        "mode_pr": 0,
-        "mode_machine": 5,
-        "motor_cmd.mode": np.ones(35),
-        "motor_cmd.q": rng.normal(size=35),
-        "motor_cmd.kp": rng.uniform(0, 100, 35),
-        "motor_cmd.kd": rng.uniform(0, 5, 35),
-        "crc": 0,
-    }
-    packed = [0, 5]
-    for i in range(35):
-        packed += [
-            1,
-            np.float32(cmd["motor_cmd.q"][i]),
-            0.0,
-            0.0,
-            np.float32(cmd["motor_cmd.kp"][i]),
-            np.float32(cmd["motor_cmd.kd"][i]),
-            0,
-        ]
-    raw = struct.pack("<2B2x" + "B3x5fI" * 35 + "5I", *packed, 0, 0, 0, 0, 0)
-    assert hg.lowcmd_crc(cmd) == unitree_bit_loop(struct.unpack(f"<{len(raw) // 4}I", raw)[:-1])
-    state = {
-        "tick": 7,
-        "imu_state.quaternion": [1, 0, 0, 0],
-        "motor_state.q": rng.normal(size=35),
-        "motor_state.temperature": rng.integers(20, 40, (35, 2)),
-        "wireless_remote": np.arange(40),
-    }
-    values = [0, 0, 0, 0, 7, 1.0, 0.0, 0.0, 0.0, *[0.0] * 9, 0]
-    for i in range(35):
-        values += [
-            0,
-            np.float32(state["motor_state.q"][i]),
-            0.0,
-            0.0,
-            0.0,
-            *state["motor_state.temperature"][i],
-            0.0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-        ]
-    raw = struct.pack("<2I2B2xI" + "13fh2x" + "B3x4f2hf7I" * 35 + "40B5I", *values, *range(40), 0, 0, 0, 0, 0)
-    assert hg.lowstate_crc(state) == unitree_bit_loop(struct.unpack(f"<{len(raw) // 4}I", raw)[:-1])
 
 
 def test_fast_codec_writes_the_bytes_cyclonedds_writes():

@@ -44,7 +44,15 @@ UNITREE_29DOF_ORDER = (
     "R_WRIST_PITCH",
     "R_WRIST_YAW",
 )
-# unitree_rl_gym g1_29dof.urdf <limit>s of the joints whose ranges are not symmetric (left/right mirror).
+# unitree_rl_gym g1_29dof_rev_1_0.urdf <limit> effort (N m) and velocity (rad/s), the same for both sides.
+UNITREE_EFFORT_VELOCITY = {
+    "hip_pitch": (88, 32), "hip_roll": (139, 20), "hip_yaw": (88, 32), "knee": (139, 20),
+    "ankle_pitch": (50, 37), "ankle_roll": (50, 37), "waist_yaw": (88, 32), "waist_roll": (50, 37),
+    "waist_pitch": (50, 37), "shoulder_pitch": (25, 37), "shoulder_roll": (25, 37), "shoulder_yaw": (25, 37),
+    "elbow": (25, 37), "wrist_roll": (25, 37), "wrist_pitch": (5, 22), "wrist_yaw": (5, 22),
+}
+# unitree_rl_gym g1_29dof_rev_1_0.urdf <limit>s of the joints whose ranges are not symmetric (left/right
+# mirror).
 UNITREE_ASYMMETRIC_LIMITS = {
     "left_hip_roll_joint": (-0.5236, 2.9671),
     "right_hip_roll_joint": (-2.9671, 0.5236),
@@ -71,8 +79,9 @@ def test_table_is_unitree_29dof_order():
     for joint, (lo, hi) in UNITREE_ASYMMETRIC_LIMITS.items():
         m = next(m for m in G1_MOTORS if m.joint == joint)
         assert (m.lower, m.upper) == (lo, hi), joint
-    efforts = {m.joint: m.effort for m in G1_MOTORS}
-    assert efforts["left_knee_joint"] == 139 and efforts["right_wrist_yaw_joint"] == 5
+    for m in G1_MOTORS:
+        kind = m.joint.removeprefix("left_").removeprefix("right_").removesuffix("_joint")
+        assert (m.effort, m.velocity) == UNITREE_EFFORT_VELOCITY[kind], m.joint
 
 
 def _axes_in_pelvis_frame(model: mujoco.MjModel) -> dict[str, np.ndarray]:
@@ -83,7 +92,8 @@ def _axes_in_pelvis_frame(model: mujoco.MjModel) -> dict[str, np.ndarray]:
 
 
 def test_model_matches_the_table_in_order_direction_and_limits():
-    """Our (Menagerie) G1: actuator i drives motor i's joint, about the same axis, with the same limits."""
+    """Our (Menagerie) G1: actuator i drives motor i's joint, about the same axis, with the same limits and
+    peak torque."""
     model = g1.build_model()
     assert [model.joint(model.actuator_trnid[i, 0]).name for i in range(model.nu)] == [
         m.joint for m in G1_MOTORS
@@ -92,7 +102,9 @@ def test_model_matches_the_table_in_order_direction_and_limits():
     axes = _axes_in_pelvis_frame(model)
     for m in G1_MOTORS:
         np.testing.assert_allclose(axes[m.joint], m.axis_pelvis, atol=1e-5, err_msg=m.joint)
-        np.testing.assert_allclose(model.jnt_range[model.joint(m.joint).id], (m.lower, m.upper), atol=1e-6)
+        # Menagerie rounds the wrist roll range to 5 decimals (1.97222 for the URDF's 1.972222054)
+        np.testing.assert_allclose(model.jnt_range[model.joint(m.joint).id], (m.lower, m.upper), atol=1e-5)
+        np.testing.assert_array_equal(model.jnt_actfrcrange[model.joint(m.joint).id], (-m.effort, m.effort))
 
 
 def test_motor_indices_map_names_and_refuse_bad_tables():

@@ -5,17 +5,15 @@ structs field by field in Python): half a core at the robot's 500 Hz, and jitter
 :class:`CdrLayout` computes once where every field lies in the CDR stream (each primitive aligned to its
 size from the start of the payload, after the 4-byte encapsulation header; no padding at a struct's end)
 and reads / writes all fields of a message as numpy arrays in a few microseconds. The bytes are those
-``cyclonedds`` writes (tested against its own serializer). :func:`take_raw` / :func:`write_raw` pass them
-to Cyclone through the binding's C layer (``cyclonedds._clayer``, what ``DataReader.take`` /
-``DataWriter.write`` call).
+``cyclonedds`` writes (tested against its own serializer); :mod:`glad_rl.deploy.dds` hands them to Cyclone.
+This module needs numpy only.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from cyclonedds._clayer import ddspy_take, ddspy_write
 
-__all__ = ["CdrLayout", "LOWSTATE", "LOWCMD", "LOWSTATE_C", "LOWCMD_C", "take_raw", "write_raw"]
+__all__ = ["CdrLayout", "LOWSTATE", "LOWCMD", "LOWSTATE_C", "LOWCMD_C"]
 
 _HEADER = b"\x00\x01\x00\x00"  # CDR_LE, options 0
 
@@ -132,18 +130,3 @@ class CdrLayout:
 
 LOWSTATE, LOWCMD = CdrLayout(LOWSTATE_SPEC), CdrLayout(LOWCMD_SPEC)
 LOWSTATE_C, LOWCMD_C = CdrLayout(LOWSTATE_SPEC, c_struct=True), CdrLayout(LOWCMD_SPEC, c_struct=True)
-
-
-def take_raw(reader, n: int = 64) -> list[bytes]:
-    """Up to ``n`` serialized samples taken from a ``cyclonedds`` DataReader (valid data only)."""
-    got = ddspy_take(reader._ref, n)
-    if isinstance(got, int):
-        raise RuntimeError(f"DDS take failed with code {got}")
-    return [data for data, info in got if info.valid_data]
-
-
-def write_raw(writer, data: bytes) -> None:
-    """Write a serialized sample with a ``cyclonedds`` DataWriter."""
-    ret = ddspy_write(writer._ref, data)
-    if ret < 0:
-        raise RuntimeError(f"DDS write failed with code {ret}")

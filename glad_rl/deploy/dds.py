@@ -19,13 +19,12 @@ import time
 from collections.abc import Callable
 from xml.sax.saxutils import quoteattr
 
+from cyclonedds._clayer import ddspy_take, ddspy_write
 from cyclonedds.core import Listener
 from cyclonedds.domain import Domain, DomainParticipant
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
-
-from glad_rl.deploy.cdr import take_raw
 
 __all__ = [
     "LOWSTATE_TOPIC",
@@ -36,6 +35,8 @@ __all__ = [
     "loopback_config",
     "DdsNode",
     "Latest",
+    "take_raw",
+    "write_raw",
 ]
 
 LOWSTATE_TOPIC = "rt/lowstate"
@@ -81,17 +82,38 @@ class Latest:
             return self.sample, self.received_s
 
 
-class DdsNode:
-    """One DDS participant in ``domain_id`` configured by ``config`` (XML); readers and writers on it.
+def take_raw(reader, n: int = 64) -> list[bytes]:
+    """Up to ``n`` serialized samples (valid data only) taken from a ``cyclonedds`` DataReader, through the
+    binding's C layer (``cyclonedds._clayer``, what ``DataReader.take`` calls before deserializing)."""
+    got = ddspy_take(reader._ref, n)
+    if isinstance(got, int):
+        raise RuntimeError(f"DDS take failed with code {got}")
+    return [data for data, info in got if info.valid_data]
 
-    Default QoS on both ends, as Unitree's SDK channels use (reliable writers, best-effort readers).
+
+def write_raw(writer: DataWriter, data: bytes) -> None:
+    """Write a serialized sample (:mod:`glad_rl.deploy.cdr`) with a ``cyclonedds`` DataWriter."""
+    ret = ddspy_write(writer._ref, data)
+    if ret < 0:
+        raise RuntimeError(f"DDS write failed with code {ret}")
+
+
+class DdsNode:
+    """One DDS participant in ``domain_id`` configured by ``config`` (XML), with one writer and at most one
+    reader per topic, for the life of the node (no deletion races a listener callback).
+
+    Default QoS on both ends, as Unitree's SDK channels use (reliable writers, best-effort readers). Every
+    :meth:`subscribe` callback of a topic sees each sample its reader takes; :meth:`unsubscribe` stops one.
     """
 
     def __init__(self, domain_id: int, config: str):
         self.domain = Domain(domain_id, config)
         self.participant = DomainParticipant(domain_id)
         self._topics: dict[str, Topic] = {}
-        self._entities: list = []
+        self._writers: dict[str, DataWriter] = {}
+        self._readers: dict[str, tuple[DataReader, bool]] = {}
+        self._callbacks: dict[str, list[Callable[[object, float], None]]] = {}
+        self._lock = threading.Lock()
 
     def _topic(self, name: str, msg_type) -> Topic:
         if name not in self._topics:
@@ -99,27 +121,47 @@ class DdsNode:
         return self._topics[name]
 
     def writer(self, name: str, msg_type) -> DataWriter:
-        writer = DataWriter(self.participant, self._topic(name, msg_type))
-        self._entities.append(writer)
-        return writer
+        """The node's writer of topic ``name``."""
+        if name not in self._writers:
+            self._writers[name] = DataWriter(self.participant, self._topic(name, msg_type))
+        return self._writers[name]
 
-    def reader(
+    def subscribe(
         self, name: str, msg_type, on_sample: Callable[[object, float], None], raw: bool = False
-    ) -> DataReader:
-        """A reader that calls ``on_sample(sample, arrival_s)`` on Cyclone's thread for every sample (with
-        ``raw``, the serialized bytes: see :mod:`glad_rl.deploy.cdr`)."""
+    ) -> Callable[[object, float], None]:
+        """Call ``on_sample(sample, arrival_s)`` (``time.monotonic``) on Cyclone's thread for every sample of
+        topic ``name`` (with ``raw``, its serialized bytes: see :mod:`glad_rl.deploy.cdr`); returns the
+        handle for :meth:`unsubscribe`. ValueError when the topic is already read the other way."""
+        with self._lock:
+            if name in self._readers and self._readers[name][1] != raw:
+                raise ValueError(f"topic {name!r} is already read with raw={not raw}")
+            self._callbacks.setdefault(name, []).append(on_sample)
+            if name in self._readers:
+                return on_sample
 
         def on_data_available(reader):
             if reader is None:  # the reader is being deleted
                 return
             now = time.monotonic()
-            for sample in take_raw(reader) if raw else reader.take(N=64):
-                on_sample(sample, now)
+            samples = take_raw(reader) if raw else reader.take(N=64)
+            with self._lock:
+                callbacks = list(self._callbacks[name])
+            for sample in samples:
+                for callback in callbacks:
+                    callback(sample, now)
 
         reader = DataReader(
             self.participant,
             self._topic(name, msg_type),
             listener=Listener(on_data_available=on_data_available),
         )
-        self._entities.append(reader)  # alive as long as the node: no deletion races a callback
-        return reader
+        with self._lock:
+            self._readers[name] = (reader, raw)
+        return on_sample
+
+    def unsubscribe(self, name: str, handle) -> None:
+        """Stop calling ``handle`` (from :meth:`subscribe`) for topic ``name``."""
+        with self._lock:
+            callbacks = self._callbacks.get(name, [])
+            if handle in callbacks:
+                callbacks.remove(handle)

@@ -29,13 +29,12 @@ from typing import Protocol
 
 import numpy as np
 
-from glad_rl.deploy import cdr
 from glad_rl.deploy import unitree_hg as hg
-from glad_rl.deploy.dds import LOWCMD_TOPIC, LOWSTATE_TOPIC, MAP_TOPIC, DdsNode, Latest
-from glad_rl.deploy.g1_motors import MODE_PR, MOTOR_ENABLE
+from glad_rl.deploy.dds import LOWCMD_TOPIC, LOWSTATE_TOPIC, MAP_TOPIC, DdsNode, Latest, write_raw
+from glad_rl.deploy.g1_messages import decode_lowstate, encode_lowcmd, reading_from_lowstate
 from glad_rl.deploy.g1_safety import G1Controller, G1Reading, MotorCommand, check_reading
 
-__all__ = ["MapSource", "DdsMapSource", "G1Bridge", "StepRecord", "reading_from_lowstate", "BUTTONS"]
+__all__ = ["MapSource", "DdsMapSource", "G1Bridge", "StepRecord", "BUTTONS"]
 
 log = logging.getLogger(__name__)
 
@@ -55,32 +54,18 @@ class DdsMapSource:
     """The newest ``glad/height_map`` sample, stamped with its arrival time."""
 
     def __init__(self, node: DdsNode, shape=(33, 21, 3)):
-        self.shape, self.latest = tuple(shape), Latest()
-        self.reader = node.reader(MAP_TOPIC, hg.HeightMap_, self.latest.put)
+        self.node, self.shape, self.latest = node, tuple(shape), Latest()
+        self._handle = node.subscribe(MAP_TOPIC, hg.HeightMap_, self.latest.put)
+
+    def close(self) -> None:
+        """Stop reading the topic."""
+        self.node.unsubscribe(MAP_TOPIC, self._handle)
 
     def __call__(self):
         sample, stamp = self.latest.get()
         if sample is None:
             return None
         return np.asarray(sample.data, dtype=np.float32).reshape(self.shape), stamp
-
-
-def reading_from_lowstate(msg: dict, received_s: float, num_motors: int = 29) -> G1Reading:
-    """A ``LowState_`` (its :data:`~glad_rl.deploy.cdr.LOWSTATE` fields) as a
-    :class:`~glad_rl.deploy.g1_safety.G1Reading` (motor order, first ``num_motors``)."""
-    n = num_motors
-    return G1Reading(
-        q=msg["motor_state.q"][:n].astype(np.float64),
-        dq=msg["motor_state.dq"][:n].astype(np.float64),
-        quat=msg["imu_state.quaternion"].astype(np.float64),
-        gyro=msg["imu_state.gyroscope"].astype(np.float64),
-        temperature=msg["motor_state.temperature"][:n].astype(np.float64),
-        mode_pr=int(msg["mode_pr"]),
-        mode_machine=int(msg["mode_machine"]),
-        tick=int(msg["tick"]),
-        wireless_remote=msg["wireless_remote"].tobytes(),
-        received_s=received_s,
-    )
 
 
 @dataclass(frozen=True)
@@ -132,15 +117,14 @@ class G1Bridge:
         self._buttons = 0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._enabled = np.r_[np.full(self.n, MOTOR_ENABLE), np.zeros(35 - self.n)]
-        self._pad = np.zeros(35 - self.n)
+        self.node = node
         self.writer = node.writer(LOWCMD_TOPIC, hg.LowCmd_)
-        self.reader = node.reader(LOWSTATE_TOPIC, hg.LowState_, self._on_state, raw=True)
+        self._handle = node.subscribe(LOWSTATE_TOPIC, hg.LowState_, self._on_state, raw=True)
 
     # -- arriving states (Cyclone's thread) --
     def _on_state(self, data: bytes, received_s: float) -> None:
-        msg = cdr.LOWSTATE.decode(data)
-        if int(msg["crc"]) != hg.lowstate_crc(msg):
+        msg = decode_lowstate(data)
+        if msg is None:
             self.bad_crc_states += 1
             return
         reading = reading_from_lowstate(msg, received_s, self.n)
@@ -210,20 +194,9 @@ class G1Bridge:
         )
         return command
 
-    def _send(self, c: MotorCommand, mode_machine: int) -> int:
-        pad = self._pad
-        values = {
-            "mode_pr": MODE_PR,
-            "mode_machine": mode_machine,
-            "motor_cmd.mode": self._enabled,
-            "motor_cmd.q": np.r_[c.q, pad],
-            "motor_cmd.dq": np.r_[c.dq, pad],
-            "motor_cmd.tau": np.r_[c.tau, pad],
-            "motor_cmd.kp": np.r_[c.kp, pad],
-            "motor_cmd.kd": np.r_[c.kd, pad],
-        }
-        values["crc"] = crc = hg.lowcmd_crc(values)
-        cdr.write_raw(self.writer, cdr.LOWCMD.encode(values))
+    def _send(self, command: MotorCommand, mode_machine: int) -> int:
+        data, crc = encode_lowcmd(command, mode_machine)
+        write_raw(self.writer, data)
         return crc
 
     def run(self, seconds: float | None = None) -> None:
@@ -257,9 +230,11 @@ class G1Bridge:
         return self
 
     def stop(self) -> None:
+        """End the loop (the robot keeps the last command sent) and stop reading ``rt/lowstate``."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join()
+        self.node.unsubscribe(LOWSTATE_TOPIC, self._handle)
 
     def wait_for_phase(self, phase: str, timeout_s: float) -> bool:
         """Whether the controller reached ``phase`` within ``timeout_s``."""
@@ -270,7 +245,7 @@ class G1Bridge:
 
     def timing_summary(self) -> dict:
         """The loop's period (mean, ms), jitter (|period - dt|: median, p99, max, ms) over the kept steps."""
-        starts = np.array([r.start_s for r in self.records])
+        starts = np.array([r.start_s for r in list(self.records)])  # a copy: the loop appends meanwhile
         if starts.size < 2:
             return {"steps": int(starts.size)}
         period = np.diff(starts)

@@ -11,7 +11,8 @@ Sources (Unitree's own published description; values transcribed, cited per colu
   ``unitree_mujoco/unitree_robots/g1/g1_29dof.xml`` composed with MuJoCo (rounded to 5 decimals); a positive
   ``q`` turns the child link about it by the right-hand rule. It pins the joint directions.
 - lower / upper (rad), effort (N m), velocity (rad/s): the ``<limit>`` of each joint in
-  ``unitree_rl_gym/resources/robots/g1_description/g1_29dof.urdf``.
+  ``unitree_rl_gym/resources/robots/g1_description/g1_29dof_rev_1_0.urdf`` (the G1 29-DoF URDF there; its
+  limits are those of Menagerie's ``unitree_g1`` that the env is built from).
 
 IMU: ``LowState_.imu_state`` is the **pelvis** IMU on the G1 (``unitree_rl_gym`` ``deploy_real/configs/
 g1.yaml``: ``imu_type: "pelvis"``; the SDK's ankle-swing example prints it as ``IMU.pelvis.rpy`` and reads the
@@ -57,13 +58,13 @@ _HIP_ROLL, _HIP_YAW = (0.98474, 0.0, 0.17401), (-0.17401, 0.0, 0.98474)  # the h
 
 G1_MOTORS: tuple[MotorSpec, ...] = (
     MotorSpec(0, "L_LEG_HIP_PITCH", "left_hip_pitch_joint", _Y, -2.5307, 2.8798, 88, 32),
-    MotorSpec(1, "L_LEG_HIP_ROLL", "left_hip_roll_joint", _HIP_ROLL, -0.5236, 2.9671, 88, 32),
+    MotorSpec(1, "L_LEG_HIP_ROLL", "left_hip_roll_joint", _HIP_ROLL, -0.5236, 2.9671, 139, 20),
     MotorSpec(2, "L_LEG_HIP_YAW", "left_hip_yaw_joint", _HIP_YAW, -2.7576, 2.7576, 88, 32),
     MotorSpec(3, "L_LEG_KNEE", "left_knee_joint", _Y, -0.087267, 2.8798, 139, 20),
     MotorSpec(4, "L_LEG_ANKLE_PITCH", "left_ankle_pitch_joint", _Y, -0.87267, 0.5236, 50, 37),
     MotorSpec(5, "L_LEG_ANKLE_ROLL", "left_ankle_roll_joint", _X, -0.2618, 0.2618, 50, 37),
     MotorSpec(6, "R_LEG_HIP_PITCH", "right_hip_pitch_joint", _Y, -2.5307, 2.8798, 88, 32),
-    MotorSpec(7, "R_LEG_HIP_ROLL", "right_hip_roll_joint", _HIP_ROLL, -2.9671, 0.5236, 88, 32),
+    MotorSpec(7, "R_LEG_HIP_ROLL", "right_hip_roll_joint", _HIP_ROLL, -2.9671, 0.5236, 139, 20),
     MotorSpec(8, "R_LEG_HIP_YAW", "right_hip_yaw_joint", _HIP_YAW, -2.7576, 2.7576, 88, 32),
     MotorSpec(9, "R_LEG_KNEE", "right_knee_joint", _Y, -0.087267, 2.8798, 139, 20),
     MotorSpec(10, "R_LEG_ANKLE_PITCH", "right_ankle_pitch_joint", _Y, -0.87267, 0.5236, 50, 37),

@@ -18,6 +18,15 @@ Phases (each command is for the 29 motors in Unitree's order, :data:`~glad_rl.de
 bounds are Unitree's G1 terminations (``unitree_sdk2/include/unitree/robot/g1/common/terminations.hpp``:
 tilt 1.0 rad, joint speed 10 rad/s, gyro 6 rad/s, winding 120 C, casing 85 C), plus joint positions
 within the table's limits (``joint_margin_rad`` of slack) and a unit quaternion.
+
+The state-age bound (40 ms) is set from the physics, not from a link-loss timeout: with a sustained delay
+the shipped stand policy's loop stays stable at 30 ms and oscillates from 40 ms (the ankles pass 10 rad/s
+within 3.3 s; ``benchmarks/g1_delay_tolerance.py``, docs/BENCHMARKS.md), so a state older than that is
+one the policy cannot act on. It is 20 ``LowState_`` periods, two control periods: a single late sample does
+not trip it, and damping drops a free-standing robot, so tighter is not safer. Unitree's examples have no
+tighter bound: unitree_rl_gym's ``deploy_real.py`` none, unitree_rl_lab's FSM goes to Passive on
+``lowstate->isTimeout()`` (``dds_wrapper`` ``SubscriptionBase``: 1000 ms), a lost link, not a late state.
+The map bound (200 ms) allows one missed frame of a 10 Hz LiDAR map.
 """
 
 from __future__ import annotations
@@ -41,7 +50,7 @@ class SafetyConfig:
     """Bounds of the bridge (s, rad, rad/s, C) and its damping gain (N m s/rad)."""
 
     ramp_s: float = 2.0
-    state_timeout_s: float = 0.1
+    state_timeout_s: float = 0.04
     map_timeout_s: float = 0.2
     damping_kd: float = 8.0
     max_tilt_rad: float = 1.0
@@ -230,10 +239,10 @@ class G1Controller:
         if self.phase == "ramp":
             self._ramp_k += 1
             alpha = min(1.0, self._ramp_k / self.ramp_steps)
-            target = (1.0 - alpha) * self._ramp_from + alpha * self.stand
+            command = self._command((1.0 - alpha) * self._ramp_from + alpha * self.stand, self.kp, self.kd)
             if alpha >= 1.0:
                 self.phase = "stand"
-            return self._command(target, self.kp, self.kd)
+            return command
         if self.phase == "stand":
             if not go:
                 return self._command(self.stand, self.kp, self.kd)
