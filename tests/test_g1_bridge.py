@@ -117,8 +117,11 @@ def test_shipped_stand_policy_stands_ten_seconds_through_the_bridge(sim, bridge_
     assert loop["steps"] > 500 and {"period_ms", "jitter_median_ms", "jitter_p99_ms"} <= set(loop)
 
 
-def _in_policy(bridge_factory, sim, **safety):
-    bridge = bridge_factory(ramp_s=0.1, **safety)
+def _in_policy(bridge_factory, sim, state_timeout_s=0.15):
+    """A bridge in the policy phase, hung in the gantry. The fault tests use a 150 ms state-age bound: below
+    the 200 ms drop they inject, above the late states of a loaded test machine, so that only the injected
+    fault trips."""
+    bridge = bridge_factory(ramp_s=0.1, state_timeout_s=state_timeout_s)
     assert bridge.wait_for_phase("policy", 5.0), bridge.controller.reason
     time.sleep(0.1)
     sim.reset_extremes()
@@ -146,20 +149,20 @@ def test_state_dropped_for_200_ms_ends_in_damping(sim, bridge_factory):
     dropped_at = time.monotonic()
     sim.drop_state(0.2)
     assert bridge.wait_for_phase("damping", 1.0)
+    assert bridge.controller.reason.startswith("lowstate is "), bridge.controller.reason
     bound = bridge.controller.cfg.state_timeout_s
     records = [r for r in list(bridge.records) if r.state_received_s is not None]
     stale = next(r for r in records if r.start_s - r.state_received_s > bound)
     assert stale.start_s > dropped_at
     _assert_damped(bridge, sim, stale.start_s - 1e-6)
-    assert bridge.controller.reason.startswith("lowstate is ")
 
 
 def test_nan_joint_reading_ends_in_damping(sim, bridge_factory):
     bridge = _in_policy(bridge_factory, sim)
     sim.nan_joint(9)  # one state only: the next good one must not hide it
     assert bridge.wait_for_phase("damping", 1.0)
-    _assert_damped(bridge, sim, bridge.fault_s)
     assert bridge.controller.reason == "reading q is not finite at index [9]"
+    _assert_damped(bridge, sim, bridge.fault_s)
 
 
 def test_stale_map_ends_in_damping(sim, bridge_factory):
@@ -168,6 +171,7 @@ def test_stale_map_ends_in_damping(sim, bridge_factory):
     sim.freeze_map(True)
     try:
         assert bridge.wait_for_phase("damping", 2.0)
+        assert bridge.controller.reason.startswith("map is "), bridge.controller.reason
         bound = bridge.controller.cfg.map_timeout_s
         stale = next(
             r for r in list(bridge.records) if r.map_stamp_s is not None and r.start_s - r.map_stamp_s > bound
@@ -176,7 +180,6 @@ def test_stale_map_ends_in_damping(sim, bridge_factory):
         _assert_damped(bridge, sim, stale.start_s - 1e-6)
     finally:
         sim.freeze_map(False)
-    assert bridge.controller.reason.startswith("map is ")
 
 
 def test_estop_by_signal_ends_in_damping_and_stays(sim, bridge_factory):
@@ -185,8 +188,9 @@ def test_estop_by_signal_ends_in_damping_and_stays(sim, bridge_factory):
         os.kill(os.getpid(), signal.SIGTERM)
         time.sleep(0.05)  # the handler runs in this (main) thread
     assert bridge.estop_s is not None
-    _assert_damped(bridge, sim, bridge.estop_s)
+    assert bridge.wait_for_phase("damping", 1.0)
     assert bridge.controller.reason == "signal SIGTERM"
+    _assert_damped(bridge, sim, bridge.estop_s)
 
 
 def test_estop_by_the_remotes_select_ends_in_damping_and_stays(sim, bridge_factory):
@@ -194,9 +198,8 @@ def test_estop_by_the_remotes_select_ends_in_damping_and_stays(sim, bridge_facto
     sim.remote(BUTTONS["select"])
     try:
         assert bridge.wait_for_phase("damping", 1.0)
-        assert bridge.estop_s is not None, bridge.controller.reason
-        _assert_damped(bridge, sim, bridge.estop_s)
         assert bridge.controller.reason == "select on the remote"
+        _assert_damped(bridge, sim, bridge.estop_s)
     finally:
         sim.remote(0)
 
