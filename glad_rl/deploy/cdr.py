@@ -1,12 +1,12 @@
 """Fast CDR (XCDR1, little-endian) encoding of the ``unitree_hg`` low-level messages with numpy.
 
-Written here because the ``cyclonedds`` 0.10.2 Python serializer takes ~1 ms per ``LowState_`` (35 nested
-structs field by field in Python): half a core at the robot's 500 Hz, and jitter in the control loop. A
-:class:`CdrLayout` computes once where every field lies in the CDR stream (each primitive aligned to its
-size from the start of the payload, after the 4-byte encapsulation header; no padding at a struct's end)
-and reads / writes all fields of a message as numpy arrays in a few microseconds. The bytes are those
-``cyclonedds`` writes (tested against its own serializer); :mod:`glad_rl.deploy.dds` hands them to Cyclone.
-This module needs numpy only.
+Written here because the ``cyclonedds`` 0.10.2 Python serializer takes ~0.4 ms per ``LowState_`` (35
+nested structs field by field in Python; ``benchmarks/g1_latency.py``): a fifth of a core at the robot's
+500 Hz, and jitter in the control loop. A :class:`CdrLayout` computes once where every field lies in the
+CDR stream (each primitive aligned to its size from the start of the payload, after the 4-byte encapsulation
+header; no padding at a struct's end) and reads / writes all fields of a message as numpy arrays (~25 µs).
+The bytes are those ``cyclonedds`` writes (tested against its own serializer); :mod:`glad_rl.deploy.dds`
+hands them to Cyclone. This module needs numpy only.
 """
 
 from __future__ import annotations
