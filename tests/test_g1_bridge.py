@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -17,9 +18,9 @@ pytest.importorskip("cyclonedds", reason="the g1 extra (Cyclone DDS 0.10.2) is n
 
 from glad_rl.deploy import PolicyRunner, cdr  # noqa: E402
 from glad_rl.deploy import unitree_hg as hg  # noqa: E402
-from glad_rl.deploy.dds import LOWCMD_TOPIC, DdsNode, loopback_config, write_raw  # noqa: E402
+from glad_rl.deploy.dds import LOWCMD_TOPIC, LOWSTATE_TOPIC, DdsNode, loopback_config, write_raw  # noqa: E402
 from glad_rl.deploy.g1_bridge import BUTTONS, DdsMapSource, G1Bridge  # noqa: E402
-from glad_rl.deploy.g1_messages import lowcmd_crc  # noqa: E402
+from glad_rl.deploy.g1_messages import decode_lowstate, lowcmd_crc  # noqa: E402
 from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig  # noqa: E402
 from glad_rl.deploy.g1_sim import SimConfig, SimProcess  # noqa: E402
 from glad_rl.envs.robots import g1  # noqa: E402
@@ -61,6 +62,7 @@ def bridge_factory(sim, node, runner):
 
     def make(auto_advance=True, **safety):
         sim.pose(_spawn_qpos())
+        _wait_for_a_state_after(node, sim.stats()["sim_time_s"])  # none of the previous pose reaches it
         controller = G1Controller(runner, SafetyConfig(**safety), auto_advance=auto_advance)
         source = DdsMapSource(node)
         bridge = G1Bridge(node, controller, source).start()
@@ -71,6 +73,22 @@ def bridge_factory(sim, node, runner):
     for bridge, source in made:
         bridge.stop()
         source.close()
+
+
+def _wait_for_a_state_after(node, sim_time_s: float, timeout_s: float = 5.0) -> None:
+    """Until a ``LowState_`` stamped after ``sim_time_s`` (its tick, ms of simulated time) has arrived."""
+    arrived = threading.Event()
+
+    def on_state(data, _received_s):
+        msg = decode_lowstate(data)
+        if msg is not None and int(msg["tick"]) > round(sim_time_s * 1000):
+            arrived.set()
+
+    handle = node.subscribe(LOWSTATE_TOPIC, hg.LowState_, on_state, raw=True)
+    try:
+        assert arrived.wait(timeout_s), f"no lowstate after t = {sim_time_s} s of the simulated G1"
+    finally:
+        node.unsubscribe(LOWSTATE_TOPIC, handle)
 
 
 def _real_time(sim, before: dict, after: dict) -> str:
@@ -94,26 +112,25 @@ def test_shipped_stand_policy_stands_ten_seconds_through_the_bridge(sim, bridge_
     while time.monotonic() < end and bridge.phase == "policy":
         time.sleep(0.05)
     after = sim.stats()
-    timing = _real_time(sim, before, after)
-    rt = sim.real_time(before, after)
-    # First whether this machine kept the simulated robot in real time (physics on the wall clock, no state
-    # later than the bridge's bound): if not, nothing else is judged.
+    timing = _real_time(sim, before_start, after)  # rates over ramp and stand; extremes over the stand
+    rt = sim.real_time(before_start, after)
+    loop = bridge.timing_summary()  # logged every 5 s; numbers in docs/BENCHMARKS.md
+    timing += f"; bridge loop {loop}; the bridge ended in {bridge.phase} ({bridge.controller.reason})"
+    # Whether this machine kept the simulated robot's physics on the wall clock: if not, nothing is judged.
+    assert rt["physics_hz"] >= 0.98 * rt["nominal_hz"] and rt["slipped_s"] == 0, (
+        f"this machine could not run the simulated G1 in real time: {timing}"
+    )
+    # Late states or control periods (a loaded machine) make the stand harder, not void; a failure says so.
     bound_ms = bridge.controller.cfg.state_timeout_s * 1e3
-    kept = rt["physics_hz"] >= 0.98 * rt["nominal_hz"] and rt["slipped_s"] == 0
-    assert kept and rt["max_state_gap_ms"] <= bound_ms, (
-        f"this machine could not run the simulated G1 in real time (bound {bound_ms:.0f} ms): {timing}"
-    )
-    ended = f"the bridge ended in {bridge.phase}: {bridge.controller.reason}; {timing}; bridge loop " + str(
-        bridge.timing_summary()
-    )
-    assert bridge.phase == "policy", ended
+    if rt["max_state_gap_ms"] > bound_ms or loop["jitter_max_ms"] > bound_ms:
+        timing = f"states or control periods came later than the {bound_ms:.0f} ms bound here: {timing}"
+    assert bridge.phase == "policy", timing
     assert after["base_z"] > 0.6 and not after["hung"], f"fell: pelvis at {after['base_z']:.2f} m; {timing}"
     assert after["max_torque_ratio"] <= 1.0
     assert after["rejected_crc"] == before_start["rejected_crc"]
     assert after["rejected_mode_machine"] == before_start["rejected_mode_machine"]  # mode_machine echoed
     assert after["applied"] - before["applied"] > 0.8 * 10.0 / bridge.dt
     assert bridge.bad_crc_states == 0
-    loop = bridge.timing_summary()  # logged every 5 s; numbers in docs/BENCHMARKS.md, not asserted
     assert loop["steps"] > 500 and {"period_ms", "jitter_median_ms", "jitter_p99_ms"} <= set(loop)
 
 
