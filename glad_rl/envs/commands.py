@@ -85,6 +85,23 @@ class VelocityCommand:
         self._err_sum, self._err_count = state["err_sum"].to(dev), state["err_count"].to(dev)
         self._window_steps = state["window_steps"].to(dev)
 
+    def hold(self, command: torch.Tensor | None) -> None:
+        """From now on every env's command is ``command`` (3,) or (N, 3) (vx m/s, vy m/s, yaw rate rad/s), as
+        a ``fixed_command`` config holds it (no resampling, no heading controller, no command-range
+        curriculum); None goes back to the configured commands at each env's next resample. For a person
+        steering the robot (the interactive viewer)."""
+        if command is None:
+            fixed = self.cfg.fixed_command
+            self._fixed = None if fixed is None else torch.tensor(fixed, dtype=torch.float32,
+                                                                  device=self.command.device)
+            return
+        command = torch.as_tensor(command, dtype=torch.float32, device=self.command.device)
+        if command.shape[-1:] != (3,) or command.dim() > 2 or not bool(torch.isfinite(command).all()):
+            raise ValueError(f"a held command must be finite (3,) or (N, 3) (vx, vy, yaw rate), "
+                             f"got {command.tolist()}")
+        self._fixed = command
+        self.command = command.expand_as(self.command).clone()
+
     # -- draws and updates -------------------------------------------------------------------------------
     def draw(self, gen: torch.Generator) -> torch.Tensor:
         """A resample's worth of U(0, 1) draws for every env, (rows, N): vx and heading, plus one row per

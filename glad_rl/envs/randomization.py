@@ -80,10 +80,15 @@ class Randomizer:
         c = self.cfg
         self.push_time_left = self.push_time_left - self.dt
         due = self.push_time_left <= 0.0
+        self.kick(due, kick)
+        self.push_time_left = torch.where(due, c.push_interval_s, self.push_time_left)
+
+    def kick(self, mask: torch.Tensor, kick: torch.Tensor) -> None:
+        """Add ``kick`` (N, 2) m/s to the world-frame base xy velocity of the ``mask`` (N,) envs now (the
+        timed pushes, or a person pushing the robot in the viewer)."""
         qvel = self.backend.qvel.clone()
         qvel[:, :2] = qvel[:, :2] + kick
-        self.backend.set_qvel(due, qvel)  # no forward pass: the next step's first substep runs one
-        self.push_time_left = torch.where(due, c.push_interval_s, self.push_time_left)
+        self.backend.set_qvel(mask, qvel)  # no forward pass: the next step's first substep runs one
 
     def draw_proprio_noise(self, gen: torch.Generator) -> torch.Tensor | None:
         """Uniform noise (N, 96) for the actor proprio vector (zero on command and previous action), or
