@@ -12,6 +12,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 
 import numpy as np
 
@@ -69,8 +70,10 @@ class NativeViewer:
         self._data = mujoco.MjData(self._model)
         self.layers = {"global": True, "local": True, "map": False, "foothold": True}
         self._command = np.asarray(session.frame().command, np.float64).copy()
+        before = set(threading.enumerate())
         self._handle = mujoco.viewer.launch_passive(self._model, self._data, key_callback=self._on_key,
                                                     show_left_ui=False, show_right_ui=False)
+        self._window_threads = set(threading.enumerate()) - before  # MuJoCo's window thread
         self._handle.cam.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         self._handle.cam.trackbodyid = self._model.body("pelvis").id
         self._handle.cam.distance, self._handle.cam.elevation, self._handle.cam.azimuth = 3.0, -20.0, 135.0
@@ -112,12 +115,6 @@ class NativeViewer:
             self._data.qpos[:] = frame.qpos
             mujoco.mj_forward(self._model, self._data)
             self._draw_layers(h.user_scn, frame)
-            achieved = "-" if status.achieved is None else f"{status.achieved:.2f}x"
-            h.set_texts((None, None, "state\nspeed\ncommand\nmeasured\nreward",
-                         f"{'paused' if status.paused else 'running'}, step {frame.step}, episode "
-                         f"{frame.episode}\n{status.speed:.2f}x (achieved {achieved})\n"
-                         + " ".join(f"{v:+.2f}" for v in frame.command) + "\n"
-                         + " ".join(f"{v:+.2f}" for v in frame.base_vel) + f"\n{frame.reward:+.4f}"))
         h.sync()
 
     def _draw_layers(self, scn, frame: Frame) -> None:
@@ -156,5 +153,8 @@ class NativeViewer:
         return self._handle.is_running()
 
     def close(self) -> None:
+        """Close the window and wait for MuJoCo's window thread to end (it still talks to the display)."""
         if self._handle.is_running():
             self._handle.close()
+        for thread in self._window_threads:
+            thread.join(timeout=30)
