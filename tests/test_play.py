@@ -134,6 +134,9 @@ def test_the_terrain_patch_is_the_height_grids_surface():
     corner = patch.vertices[patch.faces]
     normals = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
     assert (normals[:, 2] > 0).all()  # counter-clockwise seen from above: the faces look up
+    squares = np.floor(centres[:, 0]) + np.floor(centres[:, 1])
+    np.testing.assert_array_equal(patch.light, squares % 2 == 0)
+    assert patch.light.any() and not patch.light.all()
     flat = terrain_patch(None, (3.0, -2.0), half_size=1.0, spacing=0.25)
     assert flat.vertices.shape == (81, 3) and not flat.vertices[:, 2].any()
     np.testing.assert_allclose(flat.vertices[:, :2].min(0), [2.0, -3.0])

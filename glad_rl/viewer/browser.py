@@ -34,6 +34,8 @@ PLOT_POINTS, PANEL_RATE_HZ = 500, 5.0
 #: Triangles per robot mesh on the page (the G1's 35 meshes: about 50,000 in all), and metres between the
 #: terrain patch's vertices (the map's resolution; the layout's grid is 0.025 m).
 MESH_FACES, TERRAIN_SPACING_M = 1500, 0.05
+#: The terrain's 1 m checker (RGB), beige: red over blue, unlike the grey G1.
+TERRAIN_RGB = {"light": (196, 178, 150), "dark": (160, 142, 116)}
 PUSH_DIRECTIONS = {"forward": (1.0, 0.0), "back": (-1.0, 0.0), "left": (0.0, 1.0), "right": (0.0, -1.0)}
 
 
@@ -76,9 +78,9 @@ class BrowserViewer:
         # light costs a browser without a GPU several times the frame time.
         scene.configure_default_lights(True, cast_shadow=False)
         scene.configure_environment_map(None)
+        scene.add_light_ambient("/light/ambient", intensity=0.8)  # walls facing away from the lights show
         self._world = scene.add_frame("/world", show_axes=False)
         self._bodies = self._add_robot(session.env.backend.model)
-        self._terrain = None
         self._terrain_key = None
         self._add_layers()
         self._add_gui(type_names, session.config.num_levels, session.reward_names)
@@ -115,17 +117,16 @@ class BrowserViewer:
 
     def _update_terrain(self, frame: Frame) -> None:
         """(Re)build the terrain patch when the terrain changed or the robot left the patch's middle."""
-        import trimesh
-
         key = self.session.terrain_version
         if self._terrain_key == key and np.hypot(*(frame.base_pos[:2] - self._terrain_center)) \
                 < PATCH_RECENTRE_M:
             return
         patch = terrain_patch(self.session.grid, tuple(frame.base_pos[:2]), PATCH_HALF_M,
                               self._terrain_spacing)
-        mesh = trimesh.Trimesh(patch.vertices, patch.faces, vertex_colors=patch.colors, process=False)
-        self._terrain = self.server.scene.add_mesh_trimesh("/world/terrain", mesh, cast_shadow=False,
-                                                           receive_shadow=False)
+        for name, faces in (("light", patch.faces[patch.light]), ("dark", patch.faces[~patch.light])):
+            self.server.scene.add_mesh_simple(f"/world/terrain/{name}", patch.vertices, faces,
+                                              color=TERRAIN_RGB[name], flat_shading=True, side="double",
+                                              cast_shadow=False, receive_shadow=False)
         self._terrain_key, self._terrain_center = key, np.asarray(patch.center)
 
     def _update_layers(self, frame: Frame) -> None:

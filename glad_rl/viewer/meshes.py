@@ -83,24 +83,21 @@ def _primitive(kind: int, size: np.ndarray):
 
 @dataclasses.dataclass
 class TerrainPatch:
-    """A square of terrain around ``center`` (world xy, m): ``vertices`` (V, 3) world m, ``faces`` (F, 3),
-    ``colors`` (V, 3) uint8."""
+    """A square of terrain around ``center`` (world xy, m): ``vertices`` (V, 3) world m, ``faces`` (F, 3)
+    counter-clockwise seen from above, and ``light`` (F,) bool, the faces on the light squares of a 1 m
+    checker (so that motion shows on flat ground)."""
 
     center: tuple[float, float]
     vertices: np.ndarray
     faces: np.ndarray
-    colors: np.ndarray
-
-
-#: Light and dark squares of the 1 m checker on the terrain (RGB), so motion shows on flat ground.
-CHECKER = (np.array([196, 178, 150]), np.array([168, 150, 124]))
+    light: np.ndarray
 
 
 def terrain_patch(grid, center_xy: tuple[float, float], half_size: float = 6.0,
                   spacing: float = 0.05) -> TerrainPatch:
     """The terrain within ``half_size`` m of ``center_xy``: the ``HeightGrid`` ``grid``'s own points every
     ``spacing`` m or the nearest multiple of its resolution (None: the plane z = 0), split into triangles
-    along the diagonal MuJoCo's hfield uses; coloured by a 1 m checker, darker where lower."""
+    along the diagonal MuJoCo's hfield uses."""
     if grid is None:
         step, n = spacing, int(round(2 * half_size / spacing)) + 1
         xs = center_xy[0] - half_size + step * np.arange(n)
@@ -128,9 +125,6 @@ def terrain_patch(grid, center_xy: tuple[float, float], half_size: float = 6.0,
     a = (np.arange(nx - 1)[:, None] * ny + np.arange(ny - 1)[None, :]).reshape(-1)  # (i, j)
     b, c, d = a + ny, a + ny + 1, a + 1  # (i+1, j), (i+1, j+1), (i, j+1)
     faces = np.concatenate((np.stack((a, b, c), -1), np.stack((a, c, d), -1))).astype(np.uint32)
-    light = ((np.floor(gx) + np.floor(gy)) % 2 == 0).reshape(-1)
-    base = np.where(light[:, None], CHECKER[0], CHECKER[1])
-    rel = heights.reshape(-1) - np.median(heights)
-    shade = np.clip(1.0 + 0.6 * rel, 0.35, 1.25)[:, None]
-    colors = np.clip(base * shade, 0, 255).astype(np.uint8)
-    return TerrainPatch((float(center_xy[0]), float(center_xy[1])), vertices, faces, colors)
+    centre = vertices[faces].mean(axis=1)
+    light = (np.floor(centre[:, 0]) + np.floor(centre[:, 1])) % 2 == 0
+    return TerrainPatch((float(center_xy[0]), float(center_xy[1])), vertices, faces, light)
