@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import shlex
 import signal
 import socket
 import subprocess
@@ -306,6 +307,14 @@ def test_bad_input_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     assert "display ':97': GLFW cannot start on this display" in refusal(["--agent", "zero", "--viewer",
                                                                           "native"], capsys)
+
+
+def test_the_readmes_command_lines_parse():
+    readme = (ROOT / "README.md").read_text()
+    lines = [line.split("#")[0] for line in readme.splitlines() if line.strip().startswith("glad-play ")]
+    assert len(lines) >= 3
+    for line in lines:
+        play._parser("glad-play").parse_args(shlex.split(line)[1:])  # SystemExit on a bad flag
 
 
 def test_the_server_outlives_its_pages_and_ctrl_c_stops_it_cleanly(tmp_path):

@@ -78,10 +78,9 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"argument --{flag}: must be >= 0, got {getattr(a, flag)}")
     if a.agent == "policy" and a.checkpoint is None:
         p.error("--agent policy needs --checkpoint (or use --agent zero / random)")
-    viewer = _choose_viewer(prog, a)
+    signal.signal(signal.SIGTERM, _raise_stop)
     try:
-        signal.signal(signal.SIGTERM, _raise_stop)
-        return _play(prog, a, viewer)
+        return _play(prog, a, _choose_viewer(prog, a))
     except (KeyboardInterrupt, _Stop) as stop:
         print(f"{prog}: stopped by {'Ctrl-C' if isinstance(stop, KeyboardInterrupt) else 'SIGTERM'}",
               flush=True)

@@ -9,6 +9,7 @@ physics' height grid around the robot, rebuilt when the robot walks away from it
 
 from __future__ import annotations
 
+import errno
 import math
 import socket
 import time
@@ -45,7 +46,7 @@ def check_port(host: str, port: int) -> None:
         try:
             s.bind((host, port))
         except OSError as err:
-            reason = "is in use" if err.errno in (98, 48) else f"cannot be bound ({err.strerror})"
+            reason = "is in use" if err.errno == errno.EADDRINUSE else f"cannot be bound ({err.strerror})"
             raise OSError(f"port {port} on {host} {reason}") from None
 
 
