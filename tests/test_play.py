@@ -6,12 +6,12 @@ from __future__ import annotations
 
 import math
 import os
-import select
 import shlex
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 from pathlib import Path
@@ -309,6 +309,13 @@ def test_bad_input_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
                                                                           "native"], capsys)
 
 
+def test_help_is_fast_it_imports_neither_torch_nor_mujoco_nor_viser():
+    code = ("import sys\nfrom glad_rl.commands import play\ntry:\n    play.main(['--help'])\n"
+            "except SystemExit:\n    pass\nprint(sorted({'torch', 'mujoco', 'viser'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "--viewer {auto,native,browser}" in out and out.strip().splitlines()[-1] == "[]"
+
+
 def test_the_readmes_command_lines_parse():
     readme = (ROOT / "README.md").read_text()
     lines = [line.split("#")[0] for line in readme.splitlines() if line.strip().startswith("glad-play ")]
@@ -317,47 +324,40 @@ def test_the_readmes_command_lines_parse():
         play._parser("glad-play").parse_args(shlex.split(line)[1:])  # SystemExit on a bad flag
 
 
-def test_the_server_outlives_its_pages_and_ctrl_c_stops_it_cleanly(tmp_path):
-    """A real process: a page fetched and its websocket closed leave it serving; SIGINT ends it with status
-    130, one line, no traceback."""
+def test_the_server_outlives_its_pages_and_ctrl_c_stops_it_cleanly(capsys):
+    """The command itself on this process's main thread: a page fetched and its websocket closed leave it
+    serving; a real SIGINT ends it with status 130 and one line, no traceback."""
+    import viser
     from websockets.sync.client import connect
 
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "glad_rl.commands.play", "--agent", "zero", "--viewer",
-                             "browser", "--port", "0", "--speed", "0.2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
-    try:
-        url = _served_url(proc, timeout_s=120)
-        with urllib.request.urlopen(url, timeout=30) as page:
-            assert page.status == 200 and b"<html" in page.read(2000).lower()
-        import viser
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    url, seen = f"http://127.0.0.1:{port}", {}
 
-        protocol = f"viser-v{viser.__version__}"
-        with connect(url.replace("http", "ws"), subprotocols=[protocol], open_timeout=30):
-            pass  # a page that opens and closes
-        time.sleep(1.0)
-        assert proc.poll() is None
-        with urllib.request.urlopen(url, timeout=30) as page:
-            assert page.status == 200
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-    assert proc.returncode == 130, err
-    assert "Traceback" not in err, err
+    def visit_then_interrupt():
+        try:
+            deadline = time.monotonic() + 120
+            while "page" not in seen and time.monotonic() < deadline:
+                try:
+                    with urllib.request.urlopen(url, timeout=5) as page:
+                        seen["page"] = page.status, page.read(2000).lower()
+                except OSError:
+                    time.sleep(0.2)
+            protocol = f"viser-v{viser.__version__}"
+            with connect(url.replace("http", "ws"), subprotocols=[protocol], open_timeout=30):
+                pass  # a page that opens and closes
+            time.sleep(1.0)
+            with urllib.request.urlopen(url, timeout=30) as page:
+                seen["again"] = page.status
+        finally:
+            os.kill(os.getpid(), signal.SIGINT)  # whatever happened, the command must stop
+
+    visitor = threading.Thread(target=visit_then_interrupt, daemon=True)
+    visitor.start()
+    status = play.main(["--agent", "zero", "--viewer", "browser", "--port", str(port), "--speed", "0.2"])
+    visitor.join(timeout=30)
+    out, err = capsys.readouterr()
+    assert status == 130 and "Traceback" not in err, err
+    assert seen["page"][0] == 200 and b"<html" in seen["page"][1] and seen["again"] == 200
     assert out.strip().splitlines()[-1] == "glad-play: stopped by Ctrl-C", out
-
-
-def _served_url(proc: subprocess.Popen, timeout_s: float) -> str:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], 1.0)
-        if ready:
-            line = proc.stdout.readline()
-            if "serving http://" in line:
-                return line.split("serving ")[1].split()[0]
-            if not line and proc.poll() is not None:
-                break
-    stderr = proc.stderr.read() if proc.poll() is not None else ""
-    raise AssertionError(f"no 'serving' line; stderr: {stderr}")

@@ -140,7 +140,7 @@ def test_the_page_draws_the_robot_and_the_terrain_where_the_simulator_has_them(s
     camera = client.camera
     assert (camera.image_width, camera.image_height) == (VIEWPORT["width"], VIEWPORT["height"])
     frame = session.frame()
-    offset = np.asarray(viewer._world.position)  # the page shows the world moved by this (follow mode)
+    offset = viewer.offset  # the page shows the world moved by this (follow mode)
     np.testing.assert_allclose(offset, [-frame.base_pos[0], -frame.base_pos[1], -frame.ground_z], atol=1e-6)
     model = session.env.backend.model
     bodies = [model.body(name).id for name in ("pelvis", "torso_link", "left_knee_link", "right_knee_link")]

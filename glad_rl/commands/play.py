@@ -78,13 +78,15 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"argument --{flag}: must be >= 0, got {getattr(a, flag)}")
     if a.agent == "policy" and a.checkpoint is None:
         p.error("--agent policy needs --checkpoint (or use --agent zero / random)")
-    signal.signal(signal.SIGTERM, _raise_stop)
+    previous = signal.signal(signal.SIGTERM, _raise_stop)
     try:
         return _play(prog, a, _choose_viewer(prog, a))
     except (KeyboardInterrupt, _Stop) as stop:
         print(f"{prog}: stopped by {'Ctrl-C' if isinstance(stop, KeyboardInterrupt) else 'SIGTERM'}",
               flush=True)
         return 128 + (signal.SIGINT if isinstance(stop, KeyboardInterrupt) else signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _choose_viewer(prog: str, a) -> str:

@@ -279,6 +279,12 @@ class BrowserViewer:
             del self._history[name][:-PLOT_POINTS]
             plot.data = (xs, *np.asarray(self._history[name], np.float64).T)
 
+    @property
+    def offset(self) -> np.ndarray:
+        """(3,) m: where the page draws a world point P is P + offset (the robot's ground point at the page's
+        origin while "follow" is on, zero otherwise)."""
+        return np.asarray(self._world.position, np.float64)
+
     # -- lifetime ----------------------------------------------------------------------------------------
     def is_open(self) -> bool:
         return self._open  # the page may close and open again; only the process ends the server
