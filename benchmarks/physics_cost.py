@@ -13,14 +13,14 @@ and ``fall`` (the 10 Hz training gains, which cannot hold the pose: the robot fo
 1.5 s). The same robots on a plane are the reference.
 
 Per row: wall time per robot-substep and per 50 Hz policy step (and the rollout thread's CPU time per
-substep, ``cpu_us_per_substep``, which other processes on a shared machine disturb far less), the narrow phase alone (``mj_collision``
-timed on every 10th visited state), mean contacts, robots down at the end (base < 0.5 m above the
-terrain), and the share of states in which each collider group touches the terrain (in the baseline: what
-dropping that group would lose). Times are the best of ``--reps`` back-to-back rollouts and of ``--passes``
-passes over all levers (the machine is shared: the passes spread a lever over time). A second table gives
-the terrain's own fidelity cost of a coarse resolution: per coarse-capable stage-1 type and level, how far
-the tile's surface at ``--coarse`` lies from the same tile at 0.025 m. Prints both tables and writes
-``DIR/physics_cost.json``.
+substep, ``cpu_us_per_substep``, which other processes on a shared machine disturb far less), the narrow
+phase alone (``mj_collision`` timed on every 10th visited state), mean contacts, robots down at the end
+(base < 0.5 m above the terrain), and the share of states in which each collider group touches the terrain
+(in the baseline: what dropping that group would lose). Times are the best of ``--reps`` back-to-back
+rollouts and of ``--passes`` passes over all levers (the machine is shared: the passes spread a lever over
+time). A second table gives the terrain's own fidelity cost of a coarse resolution: per coarse-capable
+stage-1 type and level, how far the tile's surface at ``--coarse`` lies from the same tile at 0.025 m.
+Prints both tables and writes ``DIR/physics_cost.json``.
 """
 
 from __future__ import annotations

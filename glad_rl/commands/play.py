@@ -18,24 +18,21 @@ from __future__ import annotations
 
 import signal
 import sys
-from pathlib import Path
 
 from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, importable
 
+PROG = "glad-play"
 RECIPE = "recipes/play.py"
 AGENTS = ("policy", "zero", "random")
 VIEWERS = ("auto", "native", "browser")
 TERRAIN_CHOICES = ("flat", "layout", "a", "b", "c", "d")  # glad_rl.viewer.session.TERRAINS, torch-free
 
 
-def _prog() -> str:
-    """``play.py`` run as the clone's recipe, else the installed command's name."""
-    script = Path(sys.argv[0])
-    return script.name if script.parent.name == "recipes" else "glad-play"
-
-
 def _parser(prog: str) -> OneLineErrorParser:
-    p = OneLineErrorParser(prog=prog, description=__doc__, formatter_class=DefaultsHelpFormatter)
+    from glad_rl.commands import describe
+
+    p = OneLineErrorParser(prog=prog, description=describe(__doc__, RECIPE, prog),
+                           formatter_class=DefaultsHelpFormatter)
     p.add_argument("--checkpoint", default=None, help="PPO checkpoint (.pt); needed by --agent policy")
     p.add_argument("--agent", choices=AGENTS, default="policy",
                    help="the checkpoint's policy, zero actions, or uniform random actions")
@@ -67,8 +64,7 @@ def _raise_stop(signum, frame):
     raise _Stop
 
 
-def main(argv: list[str] | None = None) -> int:
-    prog = _prog()
+def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     p = _parser(prog)
     a = p.parse_args(argv)
     if not a.speed > 0:
