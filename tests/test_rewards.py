@@ -164,3 +164,75 @@ def test_walk_preset_env_reports_its_terms():
     assert set(out["reward_terms"].keys()) == set(env.cfg.rewards.weights())
     total = sum(v for v in out["reward_terms"].values())
     torch.testing.assert_close(total, out["reward"])
+
+
+# -- the paper preset's legged_gym terms, each written from legged_gym's ``legged_robot.py`` ------------
+# (``_reward_<name>``; unitree_rl_gym's G1 env for ``alive``), on inputs whose every component differs, so
+# that a dropped axis, a sum turned into a mean or a sign flipped changes the number.
+def _paper_terms(**kw):
+    return compute_reward_terms(_inputs(n=kw.pop("n", 2), **kw), RewardConfig())
+
+
+def test_legged_gym_velocity_tracking_kernels_read_only_their_own_axes():
+    t = torch.tensor
+    cmd, lin, ang = t([[1.0, -0.5, 0.3], [0.0, 0.0, 0.0]]), t([[0.6, -0.2, 0.4], [0.1, 0.2, 3.0]]), \
+        t([[0.7, -0.3, -0.1], [5.0, 6.0, 0.5]])
+    terms = _paper_terms(command=cmd, lin_vel_b=lin, ang_vel_b=ang)
+    # tracking_lin_vel: exp(-sum((cmd_xy - v_xy)^2) / tracking_sigma), tracking_sigma 0.25; v_z ignored
+    torch.testing.assert_close(terms["track_lin_vel_xy"],
+                               t([_exp(-(0.4**2 + 0.3**2) / 0.25), _exp(-(0.1**2 + 0.2**2) / 0.25)]))
+    # tracking_ang_vel: exp(-(cmd_yaw - w_z)^2 / tracking_sigma); w_xy ignored
+    torch.testing.assert_close(terms["track_ang_vel_z"], t([_exp(-(0.4**2) / 0.25), _exp(-(0.5**2) / 0.25)]))
+    torch.testing.assert_close(terms["lin_vel_z"], t([0.4**2, 3.0**2]))  # square(v_z)
+    torch.testing.assert_close(terms["ang_vel_xy"], t([0.7**2 + 0.3**2, 25.0 + 36.0]))  # sum(square(w_xy))
+
+
+def test_legged_gym_orientation_torques_and_action_rate_are_sums_of_squares():
+    t = torch.tensor
+    gravity = t([[0.3, -0.4, -0.866], [0.0, 0.6, -0.8]])
+    torques = torch.zeros(2, 29)
+    torques[0, 0], torques[0, 28], torques[1, 5] = 3.0, -4.0, 10.0
+    action, prev = torch.zeros(2, 29), torch.zeros(2, 29)
+    action[0, 3], prev[0, 3], prev[1, 28] = 0.5, -0.25, 2.0
+    terms = _paper_terms(gravity_b=gravity, torques=torques, action=action, prev_action=prev)
+    torch.testing.assert_close(terms["orientation"], t([0.09 + 0.16, 0.36]))  # sum(square(g_xy))
+    torch.testing.assert_close(terms["torques"], t([9.0 + 16.0, 100.0]))  # sum(square(tau))
+    torch.testing.assert_close(terms["action_rate"], t([0.75**2, 4.0]))  # sum(square(a_prev - a))
+
+
+def test_legged_gym_feet_air_time_pays_at_first_contact_while_commanded_to_move():
+    """sum_feet (air_time - target) * first_contact, times (|cmd_xy| > 0.1): a long step earns, a short
+    one costs, and a command of exactly 0.1 m/s (or a yaw-only one) earns nothing."""
+    t = torch.tensor
+    cmd = t([[0.0, 0.5, 0.0], [0.3, -0.4, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    air = t([[0.7, 0.9], [0.1, 0.6], [0.9, 0.9], [0.9, 0.9]])
+    touchdown = t([[True, False], [True, True], [True, True], [True, True]])
+    terms = _paper_terms(n=4, command=cmd, air_time=air, touchdown=touchdown)
+    torch.testing.assert_close(terms["feet_air_time"], t([0.7 - 0.4, (0.1 - 0.4) + (0.6 - 0.4), 0.0, 0.0]))
+
+
+def test_legged_gym_collision_termination_and_the_unitree_alive_bonus():
+    """``collision``: the count of penalised contacts; ``termination``: 1 on a fall (a time-out is not one:
+    the env never sets ``terminated`` for it); ``alive``: unitree_rl_gym's 1 per step, here paid only on
+    steps that do not end in a fall (unitree_rl_gym pays it on that step too)."""
+    t = torch.tensor
+    fell = t([False, True, False])
+    terms = _paper_terms(n=3, undesired_count=t([0.0, 2.0, 3.0]), terminated=fell)
+    torch.testing.assert_close(terms["undesired_contacts"], t([0.0, 2.0, 3.0]))
+    torch.testing.assert_close(terms["termination"], t([0.0, 1.0, 0.0]))
+    torch.testing.assert_close(terms["alive"], t([1.0, 0.0, 1.0]))
+
+
+def test_paper_preset_weights_and_signs_follow_legged_gym_and_unitree_rl_gym():
+    """legged_gym's ``LeggedRobotCfg.rewards.scales`` (tracking 1.0 / 0.5, lin_vel_z -2.0, ang_vel_xy -0.05,
+    torques -1e-5, feet_air_time 1.0, collision -1.0, action_rate -0.01) with unitree_rl_gym's G1 changes
+    (orientation -1.0, dof_pos_limits -5.0; alive 0.15 and contact_no_vel -0.2, here ``feet_slip``) and this
+    suite's fall penalty -200: every penalty negative, every bonus positive, and nothing else on."""
+    assert RewardConfig().weights() == {
+        "track_lin_vel_xy": 1.0, "track_ang_vel_z": 0.5, "lin_vel_z": -2.0, "ang_vel_xy": -0.05,
+        "orientation": -1.0, "joint_limits": -5.0, "torques": -1e-5, "action_rate": -0.01,
+        "feet_air_time": 1.0, "feet_slip": -0.2, "undesired_contacts": -1.0, "termination": -200.0,
+        "alive": 0.15}
+    cfg = RewardConfig()
+    assert (cfg.track_lin_vel_xy.sigma, cfg.track_ang_vel_z.sigma, cfg.feet_air_time.target_s) == (0.25, 0.25,
+                                                                                                     0.4)

@@ -1,0 +1,154 @@
+"""Mutation score of the fast tests on the modules whose bugs cost GPU days (mutmut, one worker).
+
+``python benchmarks/mutation_score.py [--rev REV] [--scope NAME ...] [--out FILE.json]`` copies the
+repository (the working tree, or the commit ``REV`` via ``git archive``) into a scratch folder per scope,
+points mutmut at that scope's module and at the fast test files that exercise it (``-m "not slow"``), runs
+``mutmut run --max-children 1`` and prints, per scope, the mutants killed, survived, timed out and
+without a covering test, the score ``killed / (mutants - equivalent)`` and the surviving mutants'
+names (``mutmut show NAME`` in the scope's folder prints a diff). Mutants judged equivalent (no test can
+tell them apart) are listed in :data:`EQUIVALENT` with the reason; docs/BENCHMARKS.md records the runs.
+
+mutmut is a development tool, not a dependency: ``pip install mutmut==3.8.1`` into your venv first. A
+slow run (tens of minutes on two cores), kept out of CI.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tarfile
+import tempfile
+from io import BytesIO
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Scope name -> (module to mutate, the fast test files that exercise it, mutant-name globs (None: all)).
+SCOPES: dict[str, tuple[str, tuple[str, ...], tuple[str, ...] | None]] = {
+    "encoders": ("glad_rl/modules/encoders.py",
+                 ("tests/test_modules.py", "tests/test_encoder_values.py", "tests/test_actor_critic.py"),
+                 None),
+    "attention": ("glad_rl/modules/attention.py",
+                  ("tests/test_modules.py", "tests/test_encoder_values.py"), None),
+    "feature_cnn": ("glad_rl/modules/feature_cnn.py",
+                    ("tests/test_modules.py", "tests/test_encoder_values.py"), None),
+    "rewards": ("glad_rl/envs/rewards.py", ("tests/test_rewards.py", "tests/test_env_outputs.py"), None),
+    "observations": ("glad_rl/envs/observations.py", ("tests/test_env_outputs.py", "tests/test_env_g1.py"),
+                     None),
+    "terminations": ("glad_rl/envs/terminations.py", ("tests/test_terminations.py",), None),
+    # The update path only: GAE, advantage normalisation, the minibatch loop, the loss, the clipping.
+    "trainer_update": ("glad_rl/training/trainer.py",
+                       ("tests/test_trainer_update.py", "tests/test_training.py"),
+                       ("glad_rl.training.trainer.xǁPPOTrainerǁupdate__mutmut_*",
+                        "glad_rl.training.trainer.xǁPPOTrainerǁcompute_loss__mutmut_*",
+                        "glad_rl.training.trainer.xǁPPOTrainerǁ_explained_variance__mutmut_*",
+                        "glad_rl.training.trainer.xǁ_ClipPPOLossKLǁ_log_weight__mutmut_*")),
+}
+
+#: Mutants no test can tell from the original, by scope and mutmut name, with the reason.
+EQUIVALENT: dict[str, dict[str, str]] = {}
+
+_KILLED = {"killed", "timeout", "segfault"}
+
+
+def _copy_tree(dest: Path, rev: str | None) -> None:
+    """The repository's files at ``rev`` (None: the working tree's tracked and untracked, not ignored)."""
+    if rev is not None:
+        data = subprocess.run(["git", "archive", rev], cwd=ROOT, check=True, capture_output=True).stdout
+        with tarfile.open(fileobj=BytesIO(data)) as tar:
+            tar.extractall(dest, filter="data")
+        return
+    names = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=ROOT, check=True,
+                           capture_output=True, text=True).stdout.split("\0")
+    for name in filter(None, names):
+        src = ROOT / name
+        if src.is_file():
+            (dest / name).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / name)
+
+
+def _configure(dest: Path, module: str, tests: list[str]) -> None:
+    """Append mutmut's section to the copy's pyproject.toml: mutate ``module`` only, run ``tests`` only."""
+    args = ", ".join(json.dumps(a) for a in [*tests, "-m", "not slow", "-p", "no:cacheprovider"])
+    section = ("\n[tool.mutmut]\n"
+               'source_paths = ["glad_rl"]\n'
+               f'only_mutate = ["{module}"]\n'
+               f"pytest_add_cli_args_test_selection = [{args}]\n"
+               'pytest_add_cli_args = ["-q", "-x"]\n'
+               'process_isolation = "forkserver"\n'  # torch is not fork-safe once it ran the stats pass
+               "use_git_change_detection = false\n")
+    with open(dest / "pyproject.toml", "a") as f:
+        f.write(section)
+
+
+def _statuses(folder: Path) -> dict[str, str]:
+    """mutmut name -> status, from ``mutmut results --all true`` (lines ``name: status``)."""
+    out = subprocess.run([sys.executable, "-m", "mutmut", "results", "--all", "true"], cwd=folder,
+                         capture_output=True, text=True, check=True).stdout
+    statuses = {}
+    for line in out.splitlines():
+        name, sep, status = line.strip().rpartition(": ")
+        if sep and name.startswith("glad_rl."):
+            statuses[name] = status.strip()
+    return statuses
+
+
+def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = False) -> dict:
+    module, tests, globs = SCOPES[name]
+    folder = workdir / name
+    if not report_only:
+        if folder.exists():
+            shutil.rmtree(folder)
+        folder.mkdir(parents=True)
+        _copy_tree(folder, rev)
+    present = [t for t in tests if (folder / t).is_file()]
+    if not report_only:
+        _configure(folder, module, present)
+        env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+        with open(folder / "mutmut_run.log", "w") as log:  # mutmut's progress lines
+            subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", "1", *(globs or ())],
+                           cwd=folder, env=env, check=False, stdout=log, stderr=subprocess.STDOUT)
+    statuses = _statuses(folder)
+    if globs is not None:
+        import fnmatch
+        statuses = {k: v for k, v in statuses.items() if any(fnmatch.fnmatch(k, g) for g in globs)}
+    equivalent = {k for k in statuses if k in EQUIVALENT.get(name, {})}
+    killed = sum(v in _KILLED for v in statuses.values())
+    counted = len(statuses) - len(equivalent)
+    survivors = sorted(k for k, v in statuses.items() if v not in _KILLED and k not in equivalent)
+    return {"module": module, "tests": present, "mutants": len(statuses), "equivalent": len(equivalent),
+            "killed": killed, "statuses": {s: sum(v == s for v in statuses.values())
+                                           for s in sorted(set(statuses.values()))},
+            "score": killed / counted if counted else float("nan"), "survivors": survivors,
+            "surviving_equivalent": sorted(k for k in equivalent if statuses[k] not in _KILLED)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rev", default=None, help="measure this commit instead of the working tree")
+    parser.add_argument("--scope", action="append", choices=sorted(SCOPES), help="default: every scope")
+    parser.add_argument("--out", type=Path, default=None, help="write the results here as JSON")
+    parser.add_argument("--workdir", type=Path, default=None, help="scratch folder (default: a new one)")
+    parser.add_argument("--report", action="store_true",
+                        help="do not run: report the mutants of an earlier run in --workdir")
+    args = parser.parse_args(argv)
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="glad_mutation_"))
+    results = {}
+    for name in args.scope or list(SCOPES):
+        results[name] = run_scope(name, args.rev, workdir, args.report)
+        r = results[name]
+        print(f"{name}: {r['killed']}/{r['mutants'] - r['equivalent']} killed ({100 * r['score']:.1f} %), "
+              f"{r['equivalent']} equivalent; statuses {r['statuses']}", flush=True)
+        for survivor in r["survivors"]:
+            print(f"  survived: {survivor}")
+    if args.out is not None:
+        args.out.write_text(json.dumps({"rev": args.rev, "results": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
