@@ -1,11 +1,11 @@
 """Actor-critic graph: keys, shared encoder, stored Gumbel noise, TensorDict composition, large batches."""
 
+import copy
+
 import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import TensorDictModule, TensorDictSequential
-from torchrl.data import Composite, Unbounded
-from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.envs.config import MapConfig
@@ -49,7 +49,24 @@ def test_actor_and_critic_write_their_keys(name):
     assert td["action_log_prob"].shape == (2, 3)
     assert td["state_value"].shape == (2, 3, 1)
     assert ("gumbel_noise" in td.keys()) == (name in ("glad", "glad_no_global"))
-    assert torch.isfinite(td["state_value"]).all()
+    # log-probability of the sampled action under N(loc, scale), summed over the 29 joints
+    normal = torch.distributions.Normal(td["loc"], td["scale"])
+    torch.testing.assert_close(td["action_log_prob"], normal.log_prob(td["action"]).sum(-1))
+    torch.testing.assert_close(td["scale"], torch.ones(2, 3, 29))  # exp(0): rsl_rl's init_noise_std 1
+    # loc = policy MLP(concat(proprio, embedding)); value = value MLP(concat(critic proprio, its embedding))
+    enc, mlp = actor.module[0][0].module, actor.module[0][1].module
+    with torch.no_grad():
+        if "gumbel_noise" in td.keys():  # the draw the actor stored
+            with replay_gumbel_noise(enc):
+                emb, _ = enc.encode(td["height_map"], td["proprio"], td["gumbel_noise"])
+        else:
+            emb = enc(td["height_map"], td["proprio"])
+        loc = mlp(torch.cat([td["proprio"], emb], dim=-1))
+        cenc = critic.module.encoder
+        value = critic.module.mlp(torch.cat([td["critic_proprio"], cenc(td["critic_height_map"],
+                                                                         td["critic_proprio"])], dim=-1))
+    torch.testing.assert_close(td["loc"], loc)
+    torch.testing.assert_close(td["state_value"], value)
 
 
 def test_actor_and_critic_share_the_terrain_modules_but_not_the_projection():
@@ -218,10 +235,15 @@ def test_update_batchnorm_stats_changes_only_running_stats():
     actor, critic = make_actor_critic("glad", *G1)
     td = _obs((6, 5))
     cnn = critic.module.encoder.cnn
-    before = cnn.bn2.running_var.clone()
+    twin = copy.deepcopy(cnn)
     params = [p.clone() for p in actor.parameters()]
     update_batchnorm_stats(actor, td["height_map"], max_samples=8)
-    assert not torch.equal(before, cnn.bn2.running_var)  # shared CNN: the critic sees it too
+    # 30 rows, at most 8: every 30 // 8 = 3rd row from the first, one momentum update of the shared CNN
+    twin.update_running_stats(td["height_map"].reshape(30, 33, 21, 3)[0:24:3])
+    for bn, want in ((cnn.bn1, twin.bn1), (cnn.bn2, twin.bn2)):  # shared CNN: the critic sees it too
+        assert torch.equal(bn.running_mean, want.running_mean)
+        assert torch.equal(bn.running_var, want.running_var)
+        assert not torch.equal(bn.running_var, torch.ones_like(bn.running_var))
     assert all(torch.equal(a, b) for a, b in zip(params, actor.parameters(), strict=True))
     with pytest.raises(ValueError, match="max_samples"):
         update_batchnorm_stats(actor, td["height_map"], max_samples=0)
@@ -254,36 +276,10 @@ def test_whole_rollout_batch_passes(name):
     torch.testing.assert_close(td["state_value"][:1000], chunk, atol=1e-5, rtol=1e-5)
 
 
-class _ConstantMapEnv(EnvBase):
-    """Tiny env whose observation never changes: any difference between steps is the policy's noise."""
-
-    def __init__(self, num_envs):
-        super().__init__(batch_size=[num_envs])
-        shape = (num_envs,)
-        self.observation_spec = Composite(
-            height_map=Unbounded((*shape, 33, 21, 3)),
-            proprio=Unbounded((*shape, 96)),
-            critic_height_map=Unbounded((*shape, 33, 21, 3)),
-            critic_proprio=Unbounded((*shape, 99)),
-            shape=shape,
-        )
-        self.action_spec = Unbounded((*shape, 29))
-        self.reward_spec = Unbounded((*shape, 1))
-        self._obs = _obs(shape, seed=3)
-
-    def _reset(self, tensordict=None):
-        return self._obs.clone().update(self.full_done_spec.zero())
-
-    def _step(self, tensordict):
-        out = self._obs.clone().update(self.full_done_spec.zero())
-        return out.set("reward", torch.zeros(*self.batch_size, 1))
-
-    def _set_seed(self, seed):
-        return seed
-
-
 def test_env_rollout_draws_fresh_noise_each_step_and_stores_it():
-    env = _ConstantMapEnv(3)
+    from glad_rl.envs import make_env
+
+    env = make_env(num_envs=3, terrain="flat", seed=0)
     actor, _ = make_actor_critic("glad", *G1)
     with torch.no_grad(), set_exploration_type(ExplorationType.RANDOM):
         rollout = env.rollout(4, actor)
@@ -295,3 +291,4 @@ def test_env_rollout_draws_fresh_noise_each_step_and_stores_it():
     with torch.no_grad(), replay_gumbel_noise(actor):
         replay = actor.get_dist(rollout.clone()).log_prob(rollout["action"])
     torch.testing.assert_close(replay, rollout["action_log_prob"], atol=1e-5, rtol=0)
+    env.close()

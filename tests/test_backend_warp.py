@@ -322,8 +322,14 @@ def test_bad_input(backends, plane_model):
         warp.set_torso_mass(torch.ones(2, N))
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the error on a machine without CUDA")
-def test_missing_cuda_says_which_flag(plane_model):
+@pytest.mark.parametrize("missing", ["torch", "warp"])
+def test_missing_cuda_says_which_flag(plane_model, monkeypatch, missing):
+    """Either library without CUDA (simulated, so this runs on GPU machines too): one error naming both
+    ways out."""
+    import warp as wp
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: missing != "torch")
+    monkeypatch.setattr(wp, "is_cuda_available", lambda: missing != "warp")
     with pytest.raises(RuntimeError, match=r"device='cpu'.*--backend cpu"):
         MujocoWarpBackend(plane_model, 1, 1, device="cuda")
 

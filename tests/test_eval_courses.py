@@ -1,8 +1,8 @@
 """End to end: a tiny checkpoint made here, the eval recipe on course a, success from the finish line."""
 
 import json
-import math
 
+import numpy as np
 import pytest
 import torch
 from tensordict.nn import TensorDictModule
@@ -138,6 +138,6 @@ def test_same_seed_same_run_and_touchdown_metrics(checkpoint, course_env):
     assert len(first.metrics["H"]) > 0  # touchdowns happen as the untrained robot stumbles
     for name, values in first.metrics.items():
         assert (values == again.metrics[name]).all(), name
-    # K=32 local weights: entropy at most log 32, distances within the map's reach (< 2 m)
-    assert (first.metrics["H"] <= math.log(32) + 1e-5).all()
+    # per touchdown N_eq = exp(H) (the paper's definition); distances within the map's reach (< 2 m)
+    np.testing.assert_allclose(first.metrics["N_eq"], np.exp(first.metrics["H"]), rtol=1e-5)
     assert (first.metrics["D_peak"] < 2.0).all()

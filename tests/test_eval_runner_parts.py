@@ -100,11 +100,20 @@ def test_probe_finds_the_actor_encoder_and_its_keys(encoder):
                      "proprio": torch.randn(3, 96, generator=g)}, [3])
     actor(td)
     att, m = probe(td)
-    assert m.shape == (3, 33, 21, 3)
-    if encoder == "glad_no_local":
-        assert "local_weights" not in att
-    else:
-        torch.testing.assert_close(att["local_weights"].sum(-1), torch.ones(3))
+    assert torch.equal(m, td["height_map"])
+    # the attention of the actor's own encoder on the inputs the actor read, entry by entry
+    enc = actor.module[0][0].module
+    assert probe.encoder is enc
+    with torch.no_grad():
+        _, want = enc(td["height_map"], td["proprio"], return_attention=True)
+    assert att.keys() == want.keys() == {"glad": {"global_weights", "local_indices", "local_weights"},
+                                         "ame": {"local_indices", "local_weights"},
+                                         "glad_no_local": {"global_weights"}}[encoder]
+    for key in want:
+        torch.testing.assert_close(att[key], want[key], atol=0, rtol=0)
+    if encoder == "glad":  # eval mode: the hard top-K of the saliency scores, best first
+        scores = enc.saliency(enc.cnn(td["height_map"])).squeeze(-1)
+        assert torch.equal(att["local_indices"], scores.topk(enc.k, dim=-1).indices)
     actor.train()
     with pytest.raises(ValueError, match="eval mode"):
         probe(td)

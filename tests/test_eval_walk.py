@@ -7,11 +7,9 @@ import math
 
 import pytest
 import torch
-from tensordict import TensorDict
 from tensordict.nn import TensorDictModule
 
 from glad_rl.envs import make_env
-from glad_rl.envs.observations import CRITIC_PROPRIO_DIM
 from glad_rl.eval.walk import (
     WALK_METRICS,
     WalkCheckConfig,
@@ -63,40 +61,35 @@ def test_a_robot_that_cannot_hold_itself_up_falls(tmp_path):
     assert saved["results"][0]["standing"] == 0 and saved["results"][0]["metrics"]["fall_rate"] == 1.0
 
 
-class ScriptedEnv:
-    """Two robots on a script: robot 0 stands still, robot 1 runs at 2 m/s and falls at step 5."""
+def test_speeds_are_over_the_robots_that_stayed_up(monkeypatch):
+    """Robot 0 holds the stand pose; robot 1 drives every joint to the action clip and falls within a few
+    steps. The gait metrics are robot 0's alone, the distance counts robot 1 where it fell; each number is
+    recomputed here from the env's own outputs, recorded step by step."""
+    env = stand_env(1.0, n=2)
+    recorded = []
+    step_and_maybe_reset, reset = env.step_and_maybe_reset, env.reset
+    monkeypatch.setattr(env, "reset", lambda *a: recorded.append(reset(*a).clone()) or recorded[-1])
+    monkeypatch.setattr(env, "step_and_maybe_reset", lambda td: (
+        recorded.append(step_and_maybe_reset(td)) or recorded[-1]))
 
-    dt, batch_size, device = 0.02, torch.Size([2]), torch.device("cpu")
+    def policy(td):
+        action = torch.zeros(2, 29)
+        action[1] = env.cfg.action_clip
+        return td.set("action", action)
 
-    def __init__(self):
-        self.t = 0
-
-    def set_seed(self, seed):
-        pass
-
-    def reset(self, td=None):
-        self.t = 0
-        return TensorDict({"base_pos_w": torch.zeros(2, 3)}, batch_size=[2])
-
-    def step_and_maybe_reset(self, td):
-        self.t += 1
-        critic = torch.zeros(2, CRITIC_PROPRIO_DIM)
-        critic[1, 0] = 2.0  # base-frame forward velocity of robot 1
-        pos = torch.tensor([[0.0, 0.0, 0.75], [2.0 * 0.02 * self.t, 0.0, 0.75]])
-        nxt = TensorDict({"terminated": torch.tensor([[False], [self.t == 5]]), "critic_proprio": critic,
-                          "base_pos_w": pos, "foot_pos_w": torch.zeros(2, 2, 3),
-                          "foot_contact": torch.ones(2, 2, dtype=torch.bool),
-                          "touchdown": torch.zeros(2, 2, dtype=torch.bool)}, batch_size=[2])
-        return TensorDict({"next": nxt}, batch_size=[2]), TensorDict({"base_pos_w": pos}, batch_size=[2])
-
-
-def test_speeds_are_over_the_robots_that_stayed_up():
-    """The robot that ran at 2 m/s and fell does not lift the forward speed of the one that stood."""
-    cfg = WalkCheckConfig(num_robots=2, duration_s=0.2, settle_s=0.0)
-    r = run_walk(lambda td: td, ScriptedEnv(), 1.0, cfg)
+    r = run_walk(policy, env, 1.0, WalkCheckConfig(num_robots=2, duration_s=0.4, settle_s=0.1))
+    spawn, steps = recorded[0]["base_pos_w"][:, :2], [s["next"] for s, _ in recorded[1:]]
+    fell_at = next(t for t, nxt in enumerate(steps) if nxt["terminated"][1, 0])
+    # robot 1 falls inside the measured window (after step 5): its steps before the fall must not count
+    assert not any(nxt["terminated"][0, 0] for nxt in steps) and 5 <= fell_at < 15
     assert (r.robots, r.fallen, r.standing) == (2, 1, 1) and r.metrics["fall_rate"] == 0.5
-    assert r.metrics["forward_speed"] == 0.0 and r.metrics["tracking_error"] == pytest.approx(1.0)
-    assert r.metrics["distance"] == pytest.approx(2.0 * 0.02 * 5 / 2)  # robot 1 counted where it fell
+    measured = steps[5:]  # settle 0.1 s = 5 steps of 0.02 s
+    v = torch.stack([nxt["critic_proprio"][0, :2] for nxt in measured])  # robot 0, base frame
+    assert r.metrics["forward_speed"] == pytest.approx(float(v[:, 0].mean()), rel=1e-5)
+    err = (v - torch.tensor([1.0, 0.0])).norm(dim=-1).mean()
+    assert r.metrics["tracking_error"] == pytest.approx(float(err), rel=1e-5)
+    last = torch.stack([steps[-1]["base_pos_w"][0, :2], steps[fell_at]["base_pos_w"][1, :2]])
+    assert r.metrics["distance"] == pytest.approx(float((last - spawn).norm(dim=-1).mean()), rel=1e-5)
     assert walk_markdown([r]).splitlines()[2].split(" | ")[1] == "1/2"
 
 

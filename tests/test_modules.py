@@ -1,4 +1,5 @@
-"""Terrain encoders: shapes, attention invariants, Gumbel top-K, BatchNorm policy, input errors."""
+"""Terrain encoders: shapes, attention invariants, Gumbel top-K, BatchNorm policy, input errors (their values
+against a hand-built pass: test_encoder_values.py)."""
 
 import pytest
 import torch
@@ -103,15 +104,6 @@ def test_k_equal_n_attends_over_every_feature():
     assert (att["local_weights"] > 0).all()
 
 
-def test_train_mode_saliency_gets_gradient_through_straight_through_weights():
-    enc = _encoder("glad").train()
-    hmap, proprio = _inputs(batch=(8,))
-    out = enc(hmap, proprio)
-    (out**2).sum().backward()
-    grad = enc.saliency.weight.grad
-    assert grad is not None and grad.abs().sum() > 0
-
-
 def test_train_mode_selection_varies_with_gumbel_noise():
     enc = _encoder("glad").train()
     hmap, proprio = _inputs(batch=(4,))
@@ -158,8 +150,8 @@ def test_gumbel_generator_state_travels_with_the_state_dict():
     assert torch.equal(resumed.draw_gumbel(shape, cpu), expected)
 
 
-@pytest.mark.skipif(torch.cuda.is_available(), reason="checks loading a CUDA run on a machine without CUDA")
-def test_state_dict_of_a_cuda_run_loads_without_cuda():
+def test_state_dict_of_a_cuda_run_loads_without_cuda(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # simulated: runs on GPU machines too
     enc = GLADEncoder(P, MAP, seed=1)
     enc.draw_gumbel(torch.Size([2]), torch.device("cpu"))
     state = enc.state_dict()
@@ -175,11 +167,16 @@ def test_state_dict_of_a_cuda_run_loads_without_cuda():
 def test_changing_k_at_inference():
     enc = _encoder("glad").eval()
     hmap, proprio = _inputs()
+    scores = enc.saliency(enc.cnn(hmap)).squeeze(-1)
+    outs = {}
     for k in (1, 16, 64, 187):
         enc.k = k
         out, att = enc(hmap, proprio, return_attention=True)
-        assert out.shape == (3, 128) and att["local_indices"].shape == (3, k)
-        assert enc.top_k == k
+        assert out.shape == (3, 128) and enc.top_k == k
+        assert torch.equal(att["local_indices"], scores.topk(k, dim=-1).indices)  # the k most salient
+        outs[k] = out
+    torch.testing.assert_close(outs[1][:, :64], outs[187][:, :64])  # K leaves the global context alone
+    assert not torch.allclose(outs[1][:, 64:], outs[16][:, 64:])
 
 
 def test_top_k_is_set_only_where_features_are_selected():

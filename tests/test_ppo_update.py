@@ -106,7 +106,12 @@ def test_one_ppo_update_changes_the_parameters(name):
     assert torch.isfinite(loss)
     optim.zero_grad()
     loss.backward()
+    grads = [None if p.grad is None else p.grad.clone() for p in params]
     optim.step()
+    # Adam's first step from zero moments, bias-corrected: m = g, v = g^2, so p -= lr g / (|g| + eps)
+    for p, b, g in zip(params, before, grads, strict=True):
+        want = b if g is None else b - 1e-3 * g / (g.abs() + 1e-8)
+        torch.testing.assert_close(p.detach(), want, atol=1e-7, rtol=1e-5)
     encoder = critic.module.encoder
     must_change = [
         encoder.cnn.conv1.weight,
@@ -117,22 +122,31 @@ def test_one_ppo_update_changes_the_parameters(name):
     must_change += [actor.module[0][0].module.cnn.conv2.weight, actor.module[0][1].module[-1].weight]
     if name in ("glad", "glad_no_global"):
         must_change += [encoder.saliency.weight, encoder.attention.out_proj.weight]
-    changed = {id(p): not torch.equal(b, p) for p, b in zip(params, before, strict=True)}
+    graded = {id(p): g is not None and bool(g.abs().max() > 0) for p, g in zip(params, grads, strict=True)}
     for item in must_change:
         if item is None:  # glad_no_local has no proprioceptive projection
             continue
         for p in item.parameters() if isinstance(item, torch.nn.Module) else [item]:
-            assert changed[id(p)], f"{name}: a parameter of shape {tuple(p.shape)} did not change"
+            assert graded[id(p)], f"{name}: a parameter of shape {tuple(p.shape)} got no gradient"
     assert (_ratio(actor, minibatch) - 1).abs().max() > 1e-5  # the step moved the policy
 
 
 def test_critic_loss_alone_trains_the_shared_encoder():
     actor, critic = _setup("glad")
     td = _rollout(actor, critic)
-    out = ClipPPOLoss(actor, critic)(_first_minibatch(td))
+    minibatch = _first_minibatch(td)
+    loss = ClipPPOLoss(actor, critic)
+    out = loss(minibatch.clone())
     out["loss_critic"].backward()
-    grad = critic.module.encoder.cnn.conv1.weight.grad
-    assert grad is not None and grad.abs().sum() > 0
+    conv1 = critic.module.encoder.cnn.conv1.weight
+    # torchrl's default critic loss: critic_coeff (1) * mean Huber(V - R) (smooth L1, beta 1), no clipping
+    assert loss.critic_coeff in (None, 1.0) and loss.clip_value is None
+    assert loss.loss_critic_type == "smooth_l1"
+    err = critic(minibatch.clone())["state_value"] - minibatch["value_target"]
+    huber = torch.where(err.abs() < 1, 0.5 * err**2, err.abs() - 0.5)
+    want, = torch.autograd.grad(huber.mean(), conv1)
+    assert want.abs().max() > 0
+    torch.testing.assert_close(conv1.grad, want, atol=1e-8, rtol=1e-4)
 
 
 def test_gae_with_a_chunked_critic_matches_the_whole_pass():

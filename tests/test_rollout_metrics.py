@@ -43,3 +43,24 @@ def test_no_finished_episode_reads_nan():
                                  torch.zeros(1, 2, dtype=torch.bool), torch.ones(1, 2)),
                         EpisodeTracker(1, torch.device("cpu")))
     assert math.isnan(m["episode_length"]) and math.isnan(m["fall_rate"]) and m["episodes_finished"] == 0
+
+
+def test_tracking_errors_by_hand():
+    """Mean |v_xy - cmd_xy| (critic proprio's first three entries: base linear velocity) and mean
+    |w_z - cmd_yaw| (its entries 3..5: base angular velocity), over every step."""
+    from glad_rl.training.metrics import tracking_errors
+
+    critic = torch.zeros(2, 1, 99)
+    critic[0, 0, :6] = torch.tensor([1.0, 0.5, 9.0, 7.0, 7.0, 0.2])  # v_z and w_xy must not count
+    critic[1, 0, :6] = torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
+    command = torch.tensor([[[0.7, 0.1, 0.5]], [[0.0, 0.0, 0.0]]])
+    nxt = TensorDict({"critic_proprio": critic, "command": command}, batch_size=[2, 1])
+    err = tracking_errors(nxt)
+    assert math.isclose(float(err["lin_vel_error"]), (0.5 + 0.0) / 2, rel_tol=1e-6)  # |(0.3, 0.4)| = 0.5
+    assert math.isclose(float(err["yaw_rate_error"]), (0.3 + 1.0) / 2, rel_tol=1e-6)
+    assert tracking_errors(nxt.exclude("command")) == {}
+    m = rollout_metrics(TensorDict({"next": nxt.update({"reward": torch.zeros(2, 1, 1),
+                                                        "done": torch.zeros(2, 1, 1, dtype=torch.bool)})},
+                                   batch_size=[2, 1]), EpisodeTracker(2, torch.device("cpu")))
+    assert math.isclose(m["lin_vel_error"], 0.25, rel_tol=1e-6) and math.isclose(m["yaw_rate_error"], 0.65,
+                                                                                    rel_tol=1e-6)

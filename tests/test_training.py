@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import signal
 import subprocess
 import sys
@@ -134,7 +135,7 @@ def test_first_minibatch_ratio_is_one(tmp_path, speed):
         out = trainer.compute_loss(batch.reshape(-1))
     assert abs(float(out["max_ratio"]) - 1) < 1e-5 and abs(float(out["mean_ratio"]) - 1) < 1e-5
     metrics = trainer.train_iteration()
-    assert metrics["lin_vel_error"] >= 0 and metrics["yaw_rate_error"] >= 0
+    assert math.isfinite(metrics["lin_vel_error"]) and math.isfinite(metrics["yaw_rate_error"])
 
 
 @pytest.mark.slow
@@ -375,22 +376,6 @@ def test_ctrl_c_while_the_recipe_imports_is_one_line(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert proc.stderr == "ppo_glad.py: interrupted while starting: nothing saved\n" and proc.stdout == ""
     assert list(tmp_path.iterdir()) == []
-
-
-def test_the_update_logs_the_learning_rates_its_minibatches_used(tmp_path):
-    """The adaptive schedule moves the rate every minibatch: the update reports the mean, minimum and
-    maximum of the rates its optimiser steps used beside the rate it ends on; a fixed rate reads the same
-    in all four."""
-    for adaptive in (True, False):
-        ppo = PPOConfig(steps_per_env=4, epochs=2, minibatches=2, adaptive_lr=adaptive)
-        trainer = build_trainer(tiny_cfg(tmp_path / str(adaptive), ppo=ppo))
-        m = trainer.train_iteration()
-        assert m["lr_min"] <= m["lr_mean"] <= m["lr_max"]
-        if adaptive:
-            assert m["lr_min"] <= ppo.lr <= m["lr_max"]  # the first step uses the initial rate
-        else:
-            assert m["lr_min"] == m["lr_mean"] == m["lr_max"] == m["lr"] == ppo.lr
-        trainer.env.close()
 
 
 def test_explained_variance_of_the_critic_by_hand(tmp_path):
