@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from glad_rl.envs.config import make_config
 from glad_rl.envs.observations import CRITIC_PROPRIO_DIM, PROPRIO_DIM
@@ -28,12 +29,16 @@ def test_the_trainer_builds_the_encoder_for_the_envs_map_and_a_checkpoint_rebuil
     assert td["height_map"].shape == (1, 17, 11, 3)
     path = trainer.save()
     trainer.env.close()
+    trainer.policy.eval()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        want = trainer.policy(td.select("proprio", "height_map").clone())["action"]
 
     policy = load_policy(path)  # the map comes from the checkpoint's env settings, not a default
     (encoder,) = _encoders(policy)
     assert encoder.map_geometry == coarse
-    out = policy(td.select("proprio", "height_map"))
-    assert out["action"].shape == (1, 29) and torch.isfinite(out["action"]).all()
+    with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+        out = policy(td.select("proprio", "height_map"))
+    torch.testing.assert_close(out["action"], want, atol=0, rtol=0)  # the trainer's mean action
 
 
 def _encoders(module) -> list[TerrainEncoder]:

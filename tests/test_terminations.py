@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -124,3 +125,51 @@ def test_the_table_declares_which_ends_are_falls_and_which_time_outs():
                      "off_terrain": TIME_OUT}
     with pytest.raises(ValueError, match="'crash' has kind 'bad'"):
         Termination("crash", TERMINATIONS[0].fn, "bad")
+
+
+def _inputs(n, **kw):
+    from glad_rl.envs.terminations import TerminationInputs
+
+    base = dict(gravity_b=torch.tensor([[0.0, 0.0, -1.0]]).repeat(n, 1), base_height=torch.full((n,), 0.75),
+                fatal_contact=torch.zeros(n, dtype=torch.bool), base_xy_w=torch.zeros(n, 2),
+                episode_step=torch.ones(n, dtype=torch.long), max_episode_steps=10, bounds=None)
+    return TerminationInputs(**{**base, **kw})
+
+
+def test_each_episode_end_by_hand_at_its_threshold():
+    """Every row on its own: which side of each threshold is an end (strict inequalities but the time
+    limit, reached at the last step), on inputs made here."""
+    from glad_rl.envs.config import TerminationConfig
+    from glad_rl.envs.terminations import fatal_contact, off_terrain, tilted, time_limit, too_low
+
+    cfg = TerminationConfig(max_tilt_rad=0.5, min_base_height=0.3, terrain_margin=1.0)
+    t = torch.tensor
+    # base z tilted by 0.4, 0.6 rad (about x) and upside down: -g_z = cos(tilt)
+    g = t([[0.0, math.sin(a), -math.cos(a)] for a in (0.4, 0.6, math.pi - 0.1)])
+    assert tilted(_inputs(3, gravity_b=g), cfg).tolist() == [False, True, True]
+    assert too_low(_inputs(3, base_height=t([0.31, 0.3, 0.29])), cfg).tolist() == [False, False, True]
+    contact = t([True, False])
+    assert fatal_contact(_inputs(2, fatal_contact=contact), cfg).tolist() == [True, False]
+    off = dataclasses.replace(cfg, fatal_contacts=False)
+    assert fatal_contact(_inputs(2, fatal_contact=contact), off).tolist() == [False, False]
+    steps = t([9, 10, 11])
+    assert time_limit(_inputs(3, episode_step=steps), cfg).tolist() == [False, True, True]
+    # grid x in [-3, 5], y in [-2, 2], margin 1: inside is x in [-2, 4], y in [-1, 1]
+    xy = t([[-2.0, 0.0], [-2.01, 0.0], [4.0, 1.0], [4.01, 0.0], [0.0, -1.01], [0.0, 1.01], [0.0, -1.0]])
+    x = _inputs(7, base_xy_w=xy, bounds=(-3.0, 5.0, -2.0, 2.0))
+    assert off_terrain(x, cfg).tolist() == [False, True, False, True, True, True, False]
+    assert not off_terrain(_inputs(2, base_xy_w=t([[1e3, -1e3]] * 2)), cfg).any()  # no grid: unbounded
+
+
+def test_episode_ends_splits_the_rows_into_falls_and_time_outs():
+    from glad_rl.envs.config import TerminationConfig
+    from glad_rl.envs.terminations import episode_ends
+
+    t = torch.tensor
+    g = t([[0.0, 0.0, -1.0], [0.0, 0.9, -0.1], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0], [0.0, 0.0, -1.0]])
+    x = _inputs(5, gravity_b=g, base_height=t([0.75, 0.75, 0.1, 0.75, 0.75]),
+                fatal_contact=t([False, False, False, True, False]), episode_step=t([10, 1, 1, 1, 1]),
+                base_xy_w=t([[0.0, 0.0]] * 4 + [[9.0, 0.0]]), bounds=(-3.0, 5.0, -2.0, 2.0))
+    fell, timed_out = episode_ends(x, TerminationConfig())
+    assert fell.tolist() == [False, True, True, True, False]
+    assert timed_out.tolist() == [True, False, False, False, True]

@@ -77,7 +77,10 @@ def test_every_encoder_trains_two_iterations(tmp_path, encoder):
     assert trainer.iteration == 2
     after = params(trainer.actor)
     assert any(not torch.equal(before[k], after[k]) for k in before)
-    assert load_checkpoint(tmp_path / "checkpoints" / "last.pt", encoder=encoder)["iteration"] == 2
+    saved = load_checkpoint(tmp_path / "checkpoints" / "last.pt", encoder=encoder)
+    assert saved["iteration"] == 2
+    for k, v in after.items():  # the checkpoint holds the weights the run ended with
+        assert torch.equal(saved["actor"][k], v), k
 
 
 @pytest.mark.slow
