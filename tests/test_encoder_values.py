@@ -255,3 +255,63 @@ def test_attention_scales_scores_by_the_root_of_the_head_width():
     a = math.exp(0.5) / (math.exp(0.5) + math.exp(1.0))
     torch.testing.assert_close(weights, torch.tensor([[a, 1 - a]]))
     torch.testing.assert_close(out, torch.tensor([[a, 1 - a, 0.0, 0.0]]))
+
+
+def test_every_encoder_has_the_papers_hyperparameters():
+    """The paper's "Network Hyperparameters": CNN 3 -> 16 (k5, s2, p2) -> 64 (k3, s1, p1), D = 64, 16 heads;
+    GLAD K = 32, tau = 1; AME-GC's global MLP [256, 128]. The value tests above read whatever widths a module
+    has, so the widths are pinned here."""
+    glad, ame, ame_gc = GLADEncoder(P, MAP), AMEEncoder(P, MAP), AMEGCEncoder(P, MAP)
+    for enc in (glad, ame, ame_gc):
+        for conv, want in ((enc.cnn.conv1, (3, 16, (5, 5), (2, 2), (2, 2))),
+                           (enc.cnn.conv2, (16, 64, (3, 3), (1, 1), (1, 1)))):
+            assert (conv.in_channels, conv.out_channels, conv.kernel_size, conv.stride, conv.padding) == want
+        assert (enc.cnn.bn1.momentum, enc.cnn.bn2.momentum) == (0.1, 0.1)
+        assert (enc.attention.embed_dim, enc.attention.num_heads) == (64, 16)
+        assert enc.proprio_proj.in_features == P and enc.proprio_proj.out_features == 64
+    assert (glad.k, glad.tau, glad.query.in_features, glad.output_dim) == (32, 1.0, 128, 128)
+    assert (ame.query.in_features, ame.output_dim, ame.position_proj) == (64, 64, None)
+    assert (ame_gc.query.in_features, ame_gc.output_dim) == (64 + 128, 64 + 128)
+    original = AMEEncoder(P, MAP, stride=1, convolve_coordinates=False)
+    assert (original.cnn.conv1.in_channels, original.cnn.conv1.stride) == (1, (1, 1))
+    assert (original.position_proj.in_features, original.position_proj.out_features) == (64 + 3, 64)
+    for enc in (glad, GLADEncoder(P, MAP, local_branch=False)):
+        assert enc.global_logit.out_features == 1  # u_i is one logit per feature
+    assert glad.saliency.out_features == 1
+
+
+def test_the_default_gumbel_seed_is_zero_and_a_proprio_dim_of_one_is_allowed():
+    drawn = GLADEncoder(1, MAP).draw_gumbel(torch.Size([2]), torch.device("cpu"))
+    torch.testing.assert_close(drawn, sample_gumbel((2, 187), torch.Generator().manual_seed(0),
+                                                    torch.device("cpu")), atol=0, rtol=0)
+    for bad in (0, -3):
+        with pytest.raises(ValueError, match=f"proprio_dim must be >= 1, got {bad}"):
+            GLADEncoder(bad, MAP)
+
+
+def test_a_twin_for_another_proprio_size_shares_the_terrain_modules_in_their_dtype():
+    torch.manual_seed(0)
+    enc = GLADEncoder(P, MAP, k=8).double()
+    twin = enc.with_proprio_dim(7, gumbel=True)
+    assert twin.uses_gumbel is True and enc.with_proprio_dim(7, gumbel=False).uses_gumbel is False
+    assert twin.proprio_proj.weight.dtype == torch.float64 and twin.proprio_proj.in_features == 7
+    assert twin.cnn is enc.cnn and twin.attention is enc.attention and twin.query is enc.query
+    assert twin.proprio_proj is not enc.proprio_proj and enc.proprio_proj.in_features == P
+
+
+def test_float16_autocast_is_float16_not_the_devices_default():
+    """Under ``set_autocast(float16)`` the encoder computes in float16: its output is the float16 pass,
+    not the bfloat16 one CPU autocast defaults to."""
+    from glad_rl.modules import set_autocast
+
+    torch.manual_seed(0)
+    enc = _randomise(AMEEncoder(P, MAP)).eval()
+    hmap, proprio = _inputs()
+    with torch.autocast("cpu", dtype=torch.float16):
+        want = enc(hmap, proprio)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        bf16 = enc(hmap, proprio)
+    set_autocast(enc, torch.float16)
+    got = enc(hmap, proprio)
+    torch.testing.assert_close(got, want, atol=0, rtol=0)
+    assert not torch.equal(got, bf16)

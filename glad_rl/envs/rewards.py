@@ -235,7 +235,8 @@ class Termination(RewardTerm):
 
 @dataclass
 class Alive(RewardTerm):
-    """unitree_rl_gym G1: a per-step bonus so surviving beats the per-step penalties."""
+    """unitree_rl_gym G1: a per-step bonus (1) so surviving beats the per-step penalties; 0 on a step that
+    ends in a fall (unitree_rl_gym pays it on that step too)."""
 
     weight: float = 0.15
 
