@@ -315,3 +315,31 @@ def test_float16_autocast_is_float16_not_the_devices_default():
     got = enc(hmap, proprio)
     torch.testing.assert_close(got, want, atol=0, rtol=0)
     assert not torch.equal(got, bf16)
+
+
+def test_heads_must_divide_the_width():
+    from glad_rl.modules import OneQueryAttention
+
+    with pytest.raises(ValueError, match="embed_dim=64 must be divisible by num_heads=5"):
+        OneQueryAttention(64, 5)
+
+
+def test_bad_cnn_settings_are_refused_naming_the_value():
+    with pytest.raises(ValueError, match=r"in_channels must be 1 \(heights\) or 3 \(xyz\), got 2"):
+        FeatureCNN(MAP, in_channels=2)
+    with pytest.raises(ValueError, match="stride must be >= 1, got 0"):
+        FeatureCNN(MAP, stride=0)
+    assert FeatureCNN(MAP, stride=1).num_features == 33 * 21
+    assert FeatureCNN(MAP, in_channels=1).conv1.in_channels == 1
+
+
+def test_feature_positions_follow_the_stride():
+    """Stride 3 over the 33 x 21 map: 11 x 7 features on scan points (3a, 3b), x forward from -0.6 m (map
+    centre 0.2 m, 33 points at 0.05 m) and y from -0.5 m."""
+    cnn = FeatureCNN(MAP, stride=3)
+    assert cnn.grid_shape == (11, 7) and cnn.num_features == 77
+    xs, ys = -0.6 + 0.15 * torch.arange(11), -0.5 + 0.15 * torch.arange(7)
+    want = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
+    torch.testing.assert_close(cnn.feature_xy, want)
+    hmap, _ = _inputs()
+    torch.testing.assert_close(cnn.cell_points(hmap), hmap[:, ::3, ::3].reshape(2, 77, 3))
