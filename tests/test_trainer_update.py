@@ -214,3 +214,21 @@ def test_update_statistics_are_the_means_over_the_minibatch_steps(trainer_and_ba
     with pytest.raises(ValueError, match="3 minibatches need at least as many samples, got 2"):
         monkeypatch.setattr(trainer.cfg, "ppo", dataclasses.replace(PPO, minibatches=3))
         trainer.update(batch[:1, :2].clone())
+
+
+@pytest.mark.parametrize("poisoned", ["critic", "actor"])
+def test_a_non_finite_loss_or_kl_stops_the_update_before_any_step(trainer_and_batch, poisoned):
+    """A NaN value (critic: the advantages and the value loss) or a NaN action mean (actor: the objective
+    and the KL) raises NonFiniteError naming the iteration, before the optimiser moves anything."""
+    from glad_rl.training.trainer import NonFiniteError
+
+    trainer, batch = trainer_and_batch
+    layer = trainer.critic.module.mlp[-1] if poisoned == "critic" else trainer.actor.module[0][1].module[-1]
+    with torch.no_grad():
+        layer.bias.fill_(float("nan"))
+    params = trainer.optimizer.param_groups[0]["params"]
+    before = [p.detach().clone() for p in params]
+    with pytest.raises(NonFiniteError, match=r"non-finite loss or KL at iteration 0 \(rank 0's losses: "):
+        trainer.update(batch)
+    for p, b in zip(params, before, strict=True):
+        assert torch.equal(p.detach().nan_to_num(), b.nan_to_num())
