@@ -236,3 +236,28 @@ def test_paper_preset_weights_and_signs_follow_legged_gym_and_unitree_rl_gym():
     cfg = RewardConfig()
     assert (cfg.track_lin_vel_xy.sigma, cfg.track_ang_vel_z.sigma, cfg.feet_air_time.target_s) == (0.25, 0.25,
                                                                                                      0.4)
+
+
+def test_mjlabs_command_gates_are_strict_at_their_thresholds():
+    """mjlab: a term is on where ``|cmd_xy| + |yaw| > command_threshold`` and the posture std is the
+    standing one where the total speed is ``< walking_threshold``: exactly 0.05 is moving, and walking."""
+    stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+    q = stand.repeat(2, 1)
+    q[:, g1.JOINT_NAMES.index("left_knee_joint")] += 0.35
+    cmd = torch.tensor([[0.05, 0.0, 0.0], [0.0, 0.0, 0.05]])
+    vel = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 0.0]]]).repeat(2, 1, 1)
+    terms = _walk_terms(command=cmd, joint_pos=q, feet_vel_w=vel, foot_height=torch.zeros(2, 2),
+                        feet_contact=torch.zeros(2, 2, dtype=torch.bool))
+    torch.testing.assert_close(terms["foot_clearance"], torch.tensor([0.0, 0.0]))  # 0.05 is not > 0.05
+    torch.testing.assert_close(terms["posture"], torch.full((2,), _exp(-1 / 29)))  # the walking knee std
+    moving = _walk_terms(command=cmd * 1.01, feet_vel_w=vel, foot_height=torch.zeros(2, 2))
+    torch.testing.assert_close(moving["foot_clearance"], torch.tensor([0.1 * 5, 0.1 * 5]))
+
+
+def test_self_collisions_threshold_is_strict_and_a_term_without_a_formula_names_itself():
+    terms = _walk_terms(n=2, self_contact_force=torch.tensor([10.0, 10.01]))
+    torch.testing.assert_close(terms["self_collisions"], torch.tensor([0.0, 1.0]))
+    with pytest.raises(NotImplementedError, match=r"RewardTerm must define its formula \(__call__\)"):
+        RewardTerm()(_inputs(n=1))
+    with pytest.raises(ValueError, match=r"posture std of joint 'knee' must be > 0, got -0.1"):
+        per_joint_std(("knee",), (("knee", -0.1),))
