@@ -262,6 +262,9 @@ def test_every_encoder_has_the_papers_hyperparameters():
     GLAD K = 32, tau = 1; AME-GC's global MLP [256, 128]. The value tests above read whatever widths a module
     has, so the widths are pinned here."""
     glad, ame, ame_gc = GLADEncoder(P, MAP), AMEEncoder(P, MAP), AMEGCEncoder(P, MAP)
+    cnn = FeatureCNN(MAP)  # its own defaults are the paper's too
+    assert (cnn.conv1.out_channels, cnn.conv2.out_channels, cnn.stride, cnn.bn1.momentum) == (16, 64, 2, 0.1)
+    assert "feature_xy" not in cnn.state_dict()  # derived from the geometry, not saved
     for enc in (glad, ame, ame_gc):
         for conv, want in ((enc.cnn.conv1, (3, 16, (5, 5), (2, 2), (2, 2))),
                            (enc.cnn.conv2, (16, 64, (3, 3), (1, 1), (1, 1)))):
@@ -334,11 +337,13 @@ def test_bad_cnn_settings_are_refused_naming_the_value():
 
 
 def test_feature_positions_follow_the_stride():
-    """Stride 3 over the 33 x 21 map: 11 x 7 features on scan points (3a, 3b), x forward from -0.6 m (map
-    centre 0.2 m, 33 points at 0.05 m) and y from -0.5 m."""
-    cnn = FeatureCNN(MAP, stride=3)
+    """Stride 3 over a 33 x 21 map: 11 x 7 features on scan points (3a, 3b), x forward from -0.6 m (centre
+    0.2 m ahead, 33 points at 0.05 m) and y from -0.4 m (centre 0.1 m to the left)."""
+    from glad_rl.modules import MapGeometry
+
+    cnn = FeatureCNN(MapGeometry((33, 21), 0.05, (0.2, 0.1)), stride=3)  # a scan centred 0.1 m to the left
     assert cnn.grid_shape == (11, 7) and cnn.num_features == 77
-    xs, ys = -0.6 + 0.15 * torch.arange(11), -0.5 + 0.15 * torch.arange(7)
+    xs, ys = -0.6 + 0.15 * torch.arange(11), -0.4 + 0.15 * torch.arange(7)
     want = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), -1).reshape(-1, 2)
     torch.testing.assert_close(cnn.feature_xy, want)
     hmap, _ = _inputs()
