@@ -98,7 +98,8 @@ def test_stored_gumbel_noise_is_replayed_only_inside_the_replay_context():
         with replay_gumbel_noise(actor):
             replay = actor.get_dist(td.clone()).log_prob(td["action"])
         fresh = actor.get_dist(td.clone()).log_prob(td["action"])
-        with replay_gumbel_noise(actor), pytest.raises(ValueError, match="no stored Gumbel noise"):
+        message = "^replay_gumbel_noise is active but the tensordict holds no stored Gumbel noise"
+        with replay_gumbel_noise(actor), pytest.raises(ValueError, match=message):
             actor(td.exclude("gumbel_noise"))
     torch.testing.assert_close(replay, td["action_log_prob"], atol=1e-5, rtol=0)
     assert not torch.allclose(fresh, td["action_log_prob"], atol=1e-5, rtol=0)  # the noise matters

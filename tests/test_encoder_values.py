@@ -288,7 +288,7 @@ def test_the_default_gumbel_seed_is_zero_and_a_proprio_dim_of_one_is_allowed():
     torch.testing.assert_close(drawn, sample_gumbel((2, 187), torch.Generator().manual_seed(0),
                                                     torch.device("cpu")), atol=0, rtol=0)
     for bad in (0, -3):
-        with pytest.raises(ValueError, match=f"proprio_dim must be >= 1, got {bad}"):
+        with pytest.raises(ValueError, match=f"^proprio_dim must be >= 1, got {bad}$"):
             GLADEncoder(bad, MAP)
 
 
@@ -323,14 +323,14 @@ def test_float16_autocast_is_float16_not_the_devices_default():
 def test_heads_must_divide_the_width():
     from glad_rl.modules import OneQueryAttention
 
-    with pytest.raises(ValueError, match="embed_dim=64 must be divisible by num_heads=5"):
+    with pytest.raises(ValueError, match="^embed_dim=64 must be divisible by num_heads=5$"):
         OneQueryAttention(64, 5)
 
 
 def test_bad_cnn_settings_are_refused_naming_the_value():
-    with pytest.raises(ValueError, match=r"in_channels must be 1 \(heights\) or 3 \(xyz\), got 2"):
+    with pytest.raises(ValueError, match=r"^in_channels must be 1 \(heights\) or 3 \(xyz\), got 2$"):
         FeatureCNN(MAP, in_channels=2)
-    with pytest.raises(ValueError, match="stride must be >= 1, got 0"):
+    with pytest.raises(ValueError, match="^stride must be >= 1, got 0$"):
         FeatureCNN(MAP, stride=0)
     assert FeatureCNN(MAP, stride=1).num_features == 33 * 21
     assert FeatureCNN(MAP, in_channels=1).conv1.in_channels == 1
@@ -348,3 +348,26 @@ def test_feature_positions_follow_the_stride():
     torch.testing.assert_close(cnn.feature_xy, want)
     hmap, _ = _inputs()
     torch.testing.assert_close(cnn.cell_points(hmap), hmap[:, ::3, ::3].reshape(2, 77, 3))
+
+
+def test_ame_gc_passes_ames_arguments_on_and_its_global_width_is_the_last_layers():
+    enc = AMEGCEncoder(P, MAP, 32, 4, global_hidden=(16, 8, 4))  # embed_dim 32, 4 heads, positionally
+    assert (enc.embed_dim, enc.attention.num_heads, enc.output_dim, enc.query.in_features) == (32, 4, 36, 36)
+    assert AMEGCEncoder(P, MAP, stride=1, convolve_coordinates=False).num_features == 33 * 21  # by keyword
+    out = enc.eval()(*_inputs())
+    assert out.shape == (2, 36)
+
+
+@pytest.mark.parametrize("name", ["glad", "ame"])
+def test_the_attention_internals_come_back_as_float32_under_bf16(name):
+    from glad_rl.modules import make_encoder, set_autocast
+
+    enc = make_encoder(name, P, MAP).eval()
+    set_autocast(enc, torch.bfloat16)
+    _, att = enc(*_inputs(), return_attention=True)
+    assert att["local_weights"].dtype == torch.float32 and att["local_indices"].dtype == torch.int64
+    if name == "glad":
+        assert att["global_weights"].dtype == torch.float32
+        emb, noise = enc.train().encode(*_inputs())  # the tensordict entry point computes in bf16 too
+        assert emb.dtype == torch.float32
+        torch.testing.assert_close(emb, enc(*_inputs(), gumbel_noise=noise), atol=0, rtol=0)

@@ -225,7 +225,7 @@ def test_ablations_drop_their_branch():
     hmap, proprio = _inputs()
     out, att = no_local.eval()(hmap, proprio, return_attention=True)
     torch.testing.assert_close(out, torch.einsum("bn,bnd->bd", att["global_weights"], no_local.cnn(hmap)))
-    with pytest.raises(ValueError, match="GLADEncoder needs at least one of global_branch / local_branch"):
+    with pytest.raises(ValueError, match="^GLADEncoder needs at least one of global_branch / local_branch$"):
         GLADEncoder(P, MAP, global_branch=False, local_branch=False)
 
 

@@ -130,7 +130,7 @@ def test_swing_peak_grows_in_the_air_and_is_read_at_touchdown():
 
 
 def test_posture_std_table_must_cover_every_joint():
-    with pytest.raises(ValueError, match="left_hip_pitch_joint"):
+    with pytest.raises(ValueError, match="^posture std table has no entry for joint 'left_hip_pitch_joint'$"):
         per_joint_std(g1.JOINT_NAMES, (("knee", 0.3),))
     with pytest.raises(ValueError, match="must be > 0"):
         per_joint_std(("knee",), (("knee", 0.0),))
@@ -257,7 +257,7 @@ def test_mjlabs_command_gates_are_strict_at_their_thresholds():
 def test_self_collisions_threshold_is_strict_and_a_term_without_a_formula_names_itself():
     terms = _walk_terms(n=2, self_contact_force=torch.tensor([10.0, 10.01]))
     torch.testing.assert_close(terms["self_collisions"], torch.tensor([0.0, 1.0]))
-    with pytest.raises(NotImplementedError, match=r"RewardTerm must define its formula \(__call__\)"):
+    with pytest.raises(NotImplementedError, match=r"^RewardTerm must define its formula \(__call__\)$"):
         RewardTerm()(_inputs(n=1))
-    with pytest.raises(ValueError, match=r"posture std of joint 'knee' must be > 0, got -0.1"):
+    with pytest.raises(ValueError, match=r"^posture std of joint 'knee' must be > 0, got -0.1$"):
         per_joint_std(("knee",), (("knee", -0.1),))

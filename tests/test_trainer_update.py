@@ -211,7 +211,7 @@ def test_update_statistics_are_the_means_over_the_minibatch_steps(trainer_and_ba
     for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction"):
         want = sum(float(o[key].detach()) for o in outs) / 4
         assert stats[key] == pytest.approx(want, rel=1e-5, abs=1e-7), key
-    with pytest.raises(ValueError, match="3 minibatches need at least as many samples, got 2"):
+    with pytest.raises(ValueError, match="^3 minibatches need at least as many samples, got 2$"):
         monkeypatch.setattr(trainer.cfg, "ppo", dataclasses.replace(PPO, minibatches=3))
         trainer.update(batch[:1, :2].clone())
 
@@ -228,7 +228,8 @@ def test_a_non_finite_loss_or_kl_stops_the_update_before_any_step(trainer_and_ba
         layer.bias.fill_(float("nan"))
     params = trainer.optimizer.param_groups[0]["params"]
     before = [p.detach().clone() for p in params]
-    with pytest.raises(NonFiniteError, match=r"non-finite loss or KL at iteration 0 \(rank 0's losses: "):
+    message = r"^non-finite loss or KL at iteration 0 \(rank 0's losses: \{.*\}, KL \S+\)$"
+    with pytest.raises(NonFiniteError, match=message):
         trainer.update(batch)
     for p, b in zip(params, before, strict=True):
         assert torch.equal(p.detach().nan_to_num(), b.nan_to_num())
