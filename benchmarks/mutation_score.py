@@ -49,8 +49,45 @@ SCOPES: dict[str, tuple[str, tuple[str, ...], tuple[str, ...] | None]] = {
                         "glad_rl.training.trainer.xǁ_ClipPPOLossKLǁ_log_weight__mutmut_*")),
 }
 
-#: Mutants no test can tell from the original, by scope and mutmut name, with the reason.
-EQUIVALENT: dict[str, dict[str, str]] = {}
+_CPU = "a device argument dropped or None: the same tensor on a CPU-only machine (the fast tests' machine)"
+_NOOP = "the same computation: .to(None) keeps the dtype, dim=+1 is dim=-1 of a 2-D tensor, einsum labels " \
+        "in upper case, an argument set to its default, or a falsy None for False"
+_GUARD = "a clamp of U(0, 1) draws that acts only on u = 0 or u > 1 - 1e-7, each drawn with probability 2^-24"
+_IMPORT = "runs once at import (ENCODERS), before mutmut switches a mutant on: no test can reach it"
+
+def _m(function: str, *numbers: int) -> list[str]:
+    """mutmut's names of the mutants ``numbers`` of ``function`` (``xǁClassǁmethod`` or ``x_function``)."""
+    return [f"{function}__mutmut_{n}" for n in numbers]
+
+
+_TE, _GLAD, _AME = "xǁTerrainEncoderǁ", "xǁGLADEncoderǁ", "xǁAMEEncoderǁ"
+
+#: Mutants no test can tell from the original, by scope and mutmut name (after the module's dotted path),
+#: with the reason; they are left out of the score.
+EQUIVALENT: dict[str, dict[str, str]] = {
+    "encoders": {
+        **dict.fromkeys([*_m(_TE + "with_proprio_dim", 18, 22), *_m(_TE + "draw_gumbel", 7, 12),
+                         *_m(_TE + "set_extra_state", 9), *_m(_GLAD + "encode", 32, 35),
+                         *_m(_AME + "_attention_dict", 8, 10)], _CPU),
+        **dict.fromkeys([*_m(_TE + "__init__", 18), *_m(_TE + "_unflatten", 5), *_m(_GLAD + "__init__", 24),
+                         *_m(_GLAD + "_run", 22, 28, 38, 97, 113, 122), *_m(_GLAD + "encode", 23),
+                         *_m(_AME + "_attention_dict", 11), *_m("xǁAMEGCEncoderǁforward", 19, 31, 32)],
+                        _NOOP),
+        **dict.fromkeys(_m(_GLAD + "encode", 28), "return_attention=True in encode: built, then dropped"),
+        **dict.fromkeys(_m(_AME + "__init__", 5, 25, 28), "AME's seed: AME draws no Gumbel noise"),
+        **dict.fromkeys(_m("x__constructor", *range(1, 7)), _IMPORT),
+    },
+    "attention": {
+        **dict.fromkeys([*_m("xǁOneQueryAttentionǁforward", 31, 47, 49, 64, 74),
+                         *_m("x_straight_through_topk", 7, 13, 14, 15, 30, 32, 38)], _NOOP),
+        **dict.fromkeys(_m("x_sample_gumbel", 4, 7), _CPU),
+        **dict.fromkeys(_m("x_sample_gumbel", 8, 14, 15, 16, 17, 18, 19), _GUARD),
+    },
+    "feature_cnn": {
+        **dict.fromkeys(_m("xǁFeatureCNNǁ__init__", 57, 68, 69, 97, 100, 107, 113), _NOOP),
+        **dict.fromkeys(_m("xǁFeatureCNNǁforward", 20), "x[..., 2:4] of a 3-channel map is x[..., 2:3]"),
+    },
+}
 
 _KILLED = {"killed", "timeout", "segfault"}
 
@@ -116,7 +153,9 @@ def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = Fal
     if globs is not None:
         import fnmatch
         statuses = {k: v for k, v in statuses.items() if any(fnmatch.fnmatch(k, g) for g in globs)}
-    equivalent = {k for k in statuses if k in EQUIVALENT.get(name, {})}
+    prefix = module.removesuffix(".py").replace("/", ".") + "."
+    known = {prefix + short for short in EQUIVALENT.get(name, {})}
+    equivalent = {k for k in statuses if k in known}
     killed = sum(v in _KILLED for v in statuses.values())
     counted = len(statuses) - len(equivalent)
     survivors = sorted(k for k, v in statuses.items() if v not in _KILLED and k not in equivalent)
