@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from glad_rl.training import PPOConfig, build_trainer, small_demo_config
+from glad_rl.training.distributed import Distributed
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -51,6 +52,28 @@ def trainer_and_batch(setup, monkeypatch):
     trainer.minibatch_rng.set_state(state["rng"])
     monkeypatch.setattr(trainer.cfg, "ppo", PPO)
     return trainer, batch.clone()
+
+
+class _TwoIdenticalRanks(Distributed):
+    """The collectives of a two-rank run whose ranks hold identical data, in one process: sums double,
+    pooled statistics are over two copies, averaged gradients are unchanged. The real two-process runs are
+    the slow tests of test_distributed.py."""
+
+    def sum_(self, t):
+        return t.mul_(2)
+
+    def mean_std(self, x):
+        both = torch.cat([x.reshape(-1), x.reshape(-1)])
+        return both.mean(), both.std()
+
+    def average_gradients_(self, params):
+        pass
+
+
+def _ranks(trainer, monkeypatch, ranks):
+    """Run ``trainer`` as rank 0 of ``ranks`` (1, or 2 identical ones)."""
+    if ranks == 2:
+        monkeypatch.setattr(trainer, "dist", _TwoIdenticalRanks(rank=0, world_size=2, backend="gloo"))
 
 
 def _record_minibatches(trainer, monkeypatch):
@@ -87,13 +110,18 @@ def _gae_by_hand(trainer, batch, gamma, lmbda):
     return adv, adv + value
 
 
-def test_advantages_are_gae_normalised_over_the_rollout(trainer_and_batch, monkeypatch):
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_advantages_are_gae_normalised_over_the_rollout(trainer_and_batch, monkeypatch, ranks):
+    """Over every rank's samples: two identical ranks pool 2 x 8 advantages (same mean, the unbiased std
+    of 16 values)."""
     trainer, batch = trainer_and_batch
+    _ranks(trainer, monkeypatch, ranks)
     adv, target = _gae_by_hand(trainer, batch, PPO.gamma, PPO.lmbda)
     seen = _record_minibatches(trainer, monkeypatch)
     trainer.update(batch)
     (mb, _, _), = seen  # one epoch of one minibatch: every sample once, in the generator's order
-    want = (adv - adv.mean()) / (adv.std() + 1e-8)  # torch.std: unbiased, as rsl_rl's
+    pooled = adv.reshape(-1).repeat(ranks)
+    want = (adv - pooled.mean()) / (pooled.std() + 1e-8)  # torch.std: unbiased, as rsl_rl's
     torch.testing.assert_close(mb["advantage"].sort(0).values, want.reshape(-1, 1).sort(0).values,
                                atol=1e-5, rtol=1e-5)
     torch.testing.assert_close(mb["value_target"].sort(0).values, target.reshape(-1, 1).sort(0).values,
@@ -164,11 +192,13 @@ def _kl_by_hand(loc0, scale0, loc1, scale1):
     return per_dim.sum(-1).mean()
 
 
-def test_the_learning_rate_follows_each_minibatchs_exact_kl(trainer_and_batch, monkeypatch):
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_the_learning_rate_follows_each_minibatchs_exact_kl(trainer_and_batch, monkeypatch, ranks):
     """Two epochs of two minibatches at a rate that overshoots the target KL: each step's rate is the one the
-    rule gives from the previous step's rate and KL, and the logged KL and rates are their means and
-    extremes."""
+    rule gives from the previous step's rate and KL (its mean over ranks), and the logged KL and rates are
+    their means and extremes."""
     trainer, batch = trainer_and_batch
+    _ranks(trainer, monkeypatch, ranks)
     ppo = dataclasses.replace(PPO, epochs=2, minibatches=2)
     monkeypatch.setattr(trainer.cfg, "ppo", ppo)
     for group in trainer.optimizer.param_groups:
@@ -200,17 +230,30 @@ def test_the_learning_rate_follows_each_minibatchs_exact_kl(trainer_and_batch, m
     assert used == pytest.approx([lr] * 4)
 
 
-def test_update_statistics_are_the_means_over_the_minibatch_steps(trainer_and_batch, monkeypatch):
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_update_statistics_are_the_means_over_the_minibatch_steps(trainer_and_batch, monkeypatch, ranks):
+    """The means over the minibatch steps and over the ranks; the minibatches are the seeded generator's
+    permutation, split in order."""
     trainer, batch = trainer_and_batch
+    _ranks(trainer, monkeypatch, ranks)
+    perms = torch.Generator().manual_seed(0)
+    perms.set_state(trainer.minibatch_rng.get_state())
+    order = torch.cat([torch.randperm(8, generator=perms) for _ in range(2)])  # two epochs
+    actions = batch.exclude("next").reshape(-1)["action"]
     monkeypatch.setattr(trainer.cfg, "ppo", dataclasses.replace(PPO, epochs=2, minibatches=2))
     outs = []
     original = trainer.compute_loss
     monkeypatch.setattr(trainer, "compute_loss", lambda mb: outs.append(original(mb)) or outs[-1])
+    seen = _record_minibatches(trainer, monkeypatch)
     stats = trainer.update(batch)
     assert len(outs) == 4
+    for i, (mb, _, _) in enumerate(seen):  # epoch e, minibatch m: samples order[8e + 4m : 8e + 4m + 4]
+        assert torch.equal(mb["action"], actions[order[4 * i:4 * i + 4]])
     for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction"):
         want = sum(float(o[key].detach()) for o in outs) / 4
         assert stats[key] == pytest.approx(want, rel=1e-5, abs=1e-7), key
+    monkeypatch.setattr(trainer.cfg, "ppo", dataclasses.replace(PPO, minibatches=2))
+    trainer.update(batch[:1, :2].clone())  # minibatches of one sample
     with pytest.raises(ValueError, match="^3 minibatches need at least as many samples, got 2$"):
         monkeypatch.setattr(trainer.cfg, "ppo", dataclasses.replace(PPO, minibatches=3))
         trainer.update(batch[:1, :2].clone())
