@@ -51,7 +51,7 @@ SCOPES: dict[str, tuple[str, tuple[str, ...], tuple[str, ...] | None]] = {
 
 _CPU = "a device argument dropped or None: the same tensor on a CPU-only machine (the fast tests' machine)"
 _NOOP = "the same computation: .to(None) keeps the dtype, dim=+1 is dim=-1 of a 2-D tensor, einsum labels " \
-        "in upper case, an argument set to its default, or a falsy None for False"
+        "in upper case, an argument set to its default (a float32 tensor of Python floats), or None for False"
 _GUARD = "a clamp of U(0, 1) draws that acts only on u = 0 or u > 1 - 1e-7, each drawn with probability 2^-24"
 _IMPORT = "runs once at import (ENCODERS), before mutmut switches a mutant on: no test can reach it"
 
@@ -82,6 +82,20 @@ EQUIVALENT: dict[str, dict[str, str]] = {
                          *_m("x_straight_through_topk", 7, 13, 14, 15, 30, 32, 38)], _NOOP),
         **dict.fromkeys(_m("x_sample_gumbel", 4, 7), _CPU),
         **dict.fromkeys(_m("x_sample_gumbel", 8, 14, 15, 16, 17, 18, 19), _GUARD),
+    },
+    "rewards": {
+        **dict.fromkeys([*_m("x__command_speed", 4), *_m("xǁTrackLinVelXYǁ__call__", 7),
+                         *_m("xǁAngVelXYǁ__call__", 3), *_m("xǁOrientationǁ__call__", 3),
+                         *_m("xǁTorquesǁ__call__", 2), *_m("xǁFeetAirTimeǁ__call__", 4, 12),
+                         *_m("xǁTrackLinVelǁ__call__", 7), *_m("xǁTrackAngVelǁ__call__", 8),
+                         *_m("xǁUprightǁ__call__", 5), *_m("xǁPostureǁ__call__", 18),
+                         *_m("xǁPostureǁbind", 3, 6),
+                         *_m("xǁBodyAngVelǁ__call__", 3), *_m("xǁAngularMomentumǁ__call__", 2),
+                         *_m("xǁJointLimitsǁ__call__", 3, 22), *_m("xǁActionRateǁ__call__", 3),
+                         *_m("xǁFeetSlipǁ__call__", 8), *_m("xǁFootClearanceǁ__call__", 10),
+                         *_m("xǁFootSwingHeightǁ__call__", 7), *_m("xǁSoftLandingǁ__call__", 7)], _NOOP),
+        **dict.fromkeys([*_m("xǁPostureǁbind", 4, 7), *_m("xǁRewardFunctionǁ__init__", 7),
+                         *_m("x_compute_reward_terms", 5, 8)], _CPU),
     },
     "feature_cnn": {
         **dict.fromkeys(_m("xǁFeatureCNNǁ__init__", 57, 68, 69, 97, 100, 107, 113), _NOOP),

@@ -276,3 +276,16 @@ def test_joint_limits_about_an_off_centre_range():
     half = compute_reward_terms(_inputs(n=2, joint_pos=q, joint_range=rng), soft)
     # row 0: 2.5 - 1.5, 0.5 - (-0.2), and 27 joints at 0 lie 0.5 under the soft range; row 1: 1.6 - 1.5
     torch.testing.assert_close(half["joint_limits"], torch.tensor([1.0 + 0.7 + 27 * 0.5, 0.1 + 28 * 0.5]))
+
+
+def test_touchdown_terms_charge_only_the_feet_that_touch_down():
+    """mjlab's ``feet_swing_height`` and ``soft_landing`` sum over first contacts only: a foot in the air
+    costs nothing, whatever its peak or force."""
+    from glad_rl.envs.rewards import RewardFunction
+
+    feet = dict(command=torch.tensor([[1.0, 0.0, 0.0]]), swing_peak=torch.tensor([[0.05, 0.3]]),
+                feet_force=torch.tensor([[[0.0, 0.0, 200.0], [0.0, 0.0, 900.0]]]),
+                touchdown=torch.tensor([[True, False]]))
+    terms = RewardFunction(make_config(1, preset="walk").rewards, g1.JOINT_NAMES)(_inputs(n=1, **feet))
+    torch.testing.assert_close(terms["foot_swing_height"], torch.tensor([0.5**2]))
+    torch.testing.assert_close(terms["soft_landing"], torch.tensor([200.0]))
