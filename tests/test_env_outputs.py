@@ -15,6 +15,7 @@ import torch
 
 from glad_rl.envs import make_env
 from glad_rl.envs.config import RewardConfig
+from glad_rl.envs.observations import critic_base_velocities
 from glad_rl.envs.robots import g1
 
 N = 3
@@ -67,6 +68,9 @@ def test_the_actor_and_critic_proprio_are_the_mujoco_state_in_the_documented_lay
         assert actor.shape == (N, 96) and critic.shape == (N, 99)
         np.testing.assert_allclose(td["proprio"].numpy(), actor, atol=1e-5, rtol=0)
         np.testing.assert_allclose(td["critic_proprio"].numpy(), critic, atol=1e-5, rtol=0)
+        lin, ang = critic_base_velocities(td["critic_proprio"])  # what the metrics read back out of it
+        np.testing.assert_allclose(lin.numpy(), critic[:, 0:3], atol=1e-5, rtol=0)
+        np.testing.assert_allclose(ang.numpy(), actor[:, 0:3], atol=1e-5, rtol=0)
         assert np.abs(actor[:, 3:6]).max() > 1e-4 or np.abs(actor[:, 0:3]).max() > 1e-3  # the base moved
 
 

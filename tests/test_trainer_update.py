@@ -28,7 +28,6 @@ PPO = PPOConfig(steps_per_env=4, epochs=1, minibatches=1, clip_epsilon=0.15, val
 
 @pytest.fixture(scope="module")
 def setup(tmp_path_factory):
-    torch.set_num_threads(1)
     cfg = small_demo_config(num_envs=2, iterations=1, out=str(tmp_path_factory.mktemp("run")), ppo=PPO)
     trainer = build_trainer(cfg)
     trainer.policy.train()
