@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from glad_rl.envs import make_env
 from glad_rl.envs.commands import FORWARD_MIN_VX, VelocityCommand
 from glad_rl.envs.config import CommandConfig, make_config
 
@@ -85,3 +86,14 @@ def test_vx_range_curriculum_draws_under_its_top_and_survives_a_state_round_trip
     other = VelocityCommand(cfg, 2000, torch.device("cpu"))
     other.load_state_dict(cmd.state_dict())
     assert other.vx_max.item() == pytest.approx(0.9)
+
+
+def test_standing_commands_are_zero_including_the_yaw_rate():
+    env = make_env(num_envs=64, terrain="flat", seed=3, standing_fraction=0.5, preset="walk")
+    env.reset()
+    stand = env.commands.standing
+    assert 15 < int(stand.sum()) < 49
+    assert (env.commands.command[stand] == 0).all()
+    assert (env.commands.command[~stand, 0] > 0).all()
+    with pytest.raises(ValueError, match="standing_fraction"):
+        make_env(num_envs=1, terrain="flat", standing_fraction=1.5)

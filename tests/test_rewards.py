@@ -1,4 +1,4 @@
-"""Reward terms, env presets and standing commands."""
+"""Reward terms and env presets."""
 
 from __future__ import annotations
 
@@ -143,17 +143,6 @@ def test_presets_apply_before_overrides_and_are_recorded():
     assert "flat" in cfg.layout_types and make_config(1).preset == "paper"
     with pytest.raises(ValueError, match="unknown preset 'fast'"):
         make_config(1, preset="fast")
-
-
-def test_standing_commands_are_zero_including_the_yaw_rate():
-    env = make_env(num_envs=64, terrain="flat", seed=3, standing_fraction=0.5, preset="walk")
-    env.reset()
-    stand = env.commands.standing
-    assert 15 < int(stand.sum()) < 49
-    assert (env.commands.command[stand] == 0).all()
-    assert (env.commands.command[~stand, 0] > 0).all()
-    with pytest.raises(ValueError, match="standing_fraction"):
-        make_env(num_envs=1, terrain="flat", standing_fraction=1.5)
 
 
 def test_walk_preset_env_reports_its_terms():
