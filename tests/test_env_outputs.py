@@ -148,3 +148,27 @@ def test_the_env_scales_every_nonzero_term_by_its_signed_weight_and_dt(env, monk
         torch.testing.assert_close(nxt["reward_terms", name][:, 0], weights[name] * DT * value)
     want = sum(weights[name] * DT * value for name, value in values.items())
     torch.testing.assert_close(nxt["reward"][:, 0], want)
+
+
+def test_gravity_and_the_proprio_layout_for_one_reading_and_for_batches():
+    """A robot's single reading (1-D, as the deploy runner builds it) and a (2, 3) batch: gravity is
+    R^T (0, 0, -1) by MuJoCo's own rotation, and the proprio vector is the documented concatenation."""
+    from glad_rl.envs.observations import PROPRIO_DIM, actor_proprio, gravity_in_base
+
+    gen = torch.Generator().manual_seed(0)
+    quat = torch.nn.functional.normalize(torch.randn(2, 3, 4, generator=gen), dim=-1)
+    want = np.empty((2, 3, 3))
+    for idx in np.ndindex(2, 3):
+        rot = np.empty(9)
+        mujoco.mju_quat2Mat(rot, quat[idx].double().numpy())
+        want[idx] = rot.reshape(3, 3).T @ np.array([0.0, 0.0, -1.0])
+    np.testing.assert_allclose(gravity_in_base(quat).numpy(), want, atol=1e-6)
+    np.testing.assert_allclose(gravity_in_base(quat[0, 0]).numpy(), want[0, 0], atol=1e-6)
+    assert gravity_in_base(quat.double()).dtype == torch.float64  # in the quaternion's precision
+    parts = [torch.randn(n, generator=gen) for n in (3, 3, 3, 29, 29, 29)]
+    stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+    one = actor_proprio(*parts, stand)
+    assert one.shape == (PROPRIO_DIM,)
+    torch.testing.assert_close(one, torch.cat([*parts[:3], parts[3] - stand, *parts[4:]]))
+    batch = actor_proprio(*(p.expand(2, -1) for p in parts), stand)
+    torch.testing.assert_close(batch, one.expand(2, -1))
