@@ -97,6 +97,7 @@ EQUIVALENT: dict[str, dict[str, str]] = {
         **dict.fromkeys([*_m("xǁPostureǁbind", 4, 7), *_m("xǁRewardFunctionǁ__init__", 7),
                          *_m("x_compute_reward_terms", 5, 8)], _CPU),
     },
+    "observations": dict.fromkeys(_m("x_gravity_in_base", 4, 7), _CPU),
     "feature_cnn": {
         **dict.fromkeys(_m("xǁFeatureCNNǁ__init__", 57, 68, 69, 97, 100, 107, 113), _NOOP),
         **dict.fromkeys(_m("xǁFeatureCNNǁforward", 20), "x[..., 2:4] of a 3-channel map is x[..., 2:3]"),
