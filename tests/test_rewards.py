@@ -53,11 +53,13 @@ def _exp(v):
 
 def test_mjlab_tracking_kernels_include_the_off_axis_velocities():
     t = torch.tensor
-    terms = _walk_terms(n=1, command=t([[1.0, 0.0, 0.5]]), lin_vel_b=t([[0.5, 0.2, 0.1]]),
-                        ang_vel_b=t([[0.1, -0.2, 0.3]]))
-    # (1 - 0.5)^2 + 0.2^2 + 0.1^2 = 0.30 over sigma 0.25; (0.5 - 0.3)^2 + 0.1^2 + 0.2^2 = 0.09 over 0.5.
-    torch.testing.assert_close(terms["track_lin_vel"], torch.tensor([_exp(-1.2)]))
-    torch.testing.assert_close(terms["track_ang_vel"], torch.tensor([_exp(-0.18)]))
+    terms = _walk_terms(n=2, command=t([[1.0, 0.0, 0.5], [0.0, 0.0, 0.0]]),
+                        lin_vel_b=t([[0.5, 0.2, 0.1], [0.0, 0.0, 0.0]]),
+                        ang_vel_b=t([[0.1, -0.2, 0.3], [0.0, 0.0, 0.0]]))
+    # (1 - 0.5)^2 + 0.2^2 + 0.1^2 = 0.30 over sigma 0.25; (0.5 - 0.3)^2 + 0.1^2 + 0.2^2 = 0.09 over 0.5;
+    # the second robot tracks its zero command exactly.
+    torch.testing.assert_close(terms["track_lin_vel"], torch.tensor([_exp(-1.2), 1.0]))
+    torch.testing.assert_close(terms["track_ang_vel"], torch.tensor([_exp(-0.18), 1.0]))
     assert "track_lin_vel_xy" not in terms and "lin_vel_z" not in terms and "ang_vel_xy" not in terms
 
 
