@@ -255,18 +255,19 @@ def test_self_collisions_threshold_is_strict_and_a_term_without_a_formula_names_
 
 
 def test_joint_limits_about_an_off_centre_range():
-    """legged_gym ``dof_pos_limits``: -(q - low).clip(max=0) + (q - high).clip(min=0), on a range [0, 2] rad
-    whose middle is not 0 (mjlab's soft range at factor 0.5: [0.5, 1.5])."""
+    """legged_gym ``dof_pos_limits``: -(q - low).clip(max=0) + (q - high).clip(min=0), with joint 0 on a
+    range [0, 2] rad whose middle is not 0 and the others on [-1, 1] (mjlab's soft range at factor 0.5:
+    [0.5, 1.5] and [-0.5, 0.5])."""
     q = torch.zeros(2, 29)
-    q[0, 0], q[0, 1], q[1, 0] = 2.5, -0.2, 1.0
-    rng = torch.tensor([[0.0, 2.0]]).repeat(29, 1)
+    q[0, 0], q[0, 1], q[1, 0] = 2.5, -1.2, 1.0
+    rng = torch.tensor([[-1.0, 1.0]]).repeat(29, 1)
+    rng[0] = torch.tensor([0.0, 2.0])
     paper = compute_reward_terms(_inputs(n=2, joint_pos=q, joint_range=rng), RewardConfig())
-    torch.testing.assert_close(paper["joint_limits"], torch.tensor([0.5 + 0.2 + 27 * 0.0, 0.0]))
+    torch.testing.assert_close(paper["joint_limits"], torch.tensor([0.5 + 0.2, 0.0]))
     soft = make_config(1, **{"joint_limits.soft_limit_factor": 0.5}).rewards
     q[1, 0] = 1.6
     half = compute_reward_terms(_inputs(n=2, joint_pos=q, joint_range=rng), soft)
-    # row 0: 2.5 - 1.5, 0.5 - (-0.2), and 27 joints at 0 lie 0.5 under the soft range; row 1: 1.6 - 1.5
-    torch.testing.assert_close(half["joint_limits"], torch.tensor([1.0 + 0.7 + 27 * 0.5, 0.1 + 28 * 0.5]))
+    torch.testing.assert_close(half["joint_limits"], torch.tensor([(2.5 - 1.5) + (1.2 - 0.5), 1.6 - 1.5]))
 
 
 def test_touchdown_terms_charge_only_the_feet_that_touch_down():
