@@ -144,9 +144,9 @@ def test_each_episode_end_by_hand_at_its_threshold():
 
     cfg = TerminationConfig(max_tilt_rad=0.5, min_base_height=0.3, terrain_margin=1.0)
     t = torch.tensor
-    # base z tilted by 0.4, 0.6 rad (about x) and upside down: -g_z = cos(tilt)
-    g = t([[0.0, math.sin(a), -math.cos(a)] for a in (0.4, 0.6, math.pi - 0.1)])
-    assert tilted(_inputs(3, gravity_b=g), cfg).tolist() == [False, True, True]
+    # base z tilted by 0.4, exactly 0.5, 0.6 rad (about x) and upside down: -g_z = cos(tilt)
+    g = t([[0.0, math.sin(a), -math.cos(a)] for a in (0.4, 0.5, 0.6, math.pi - 0.1)])
+    assert tilted(_inputs(4, gravity_b=g), cfg).tolist() == [False, False, True, True]
     assert too_low(_inputs(3, base_height=t([0.31, 0.3, 0.29])), cfg).tolist() == [False, False, True]
     contact = t([True, False])
     assert fatal_contact(_inputs(2, fatal_contact=contact), cfg).tolist() == [True, False]
