@@ -15,6 +15,7 @@ slow run (tens of minutes on two cores), kept out of CI.
 from __future__ import annotations
 
 import argparse
+import fnmatch
 import json
 import os
 import shutil
@@ -149,9 +150,17 @@ def _statuses(folder: Path) -> dict[str, str]:
     return statuses
 
 
-def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = False) -> dict:
+def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = False,
+              rerun_of: Path | None = None) -> dict:
+    """Mutate scope ``name`` in ``workdir/name`` and score it. ``rerun_of``: a folder of an earlier run of
+    the same module (older tests): only the mutants that survived there run here; the ones it killed keep
+    its verdict (for a suite that only gained tests)."""
     module, tests, globs = SCOPES[name]
     folder = workdir / name
+    earlier = None if rerun_of is None else _statuses(rerun_of / name)
+    names = list(globs or ())
+    if earlier is not None:
+        names = sorted(k for k, v in earlier.items() if v not in _KILLED)
     if not report_only:
         if folder.exists():
             shutil.rmtree(folder)
@@ -162,23 +171,25 @@ def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = Fal
         _configure(folder, module, present)
         env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
         with open(folder / "mutmut_run.log", "w") as log:  # mutmut's progress lines
-            subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", "1", *(globs or ())],
+            subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", "1", *names],
                            cwd=folder, env=env, check=False, stdout=log, stderr=subprocess.STDOUT)
     statuses = _statuses(folder)
+    if earlier is not None:
+        statuses = {k: statuses[k] if k in names else v for k, v in earlier.items()}
     if globs is not None:
-        import fnmatch
         statuses = {k: v for k, v in statuses.items() if any(fnmatch.fnmatch(k, g) for g in globs)}
     prefix = module.removesuffix(".py").replace("/", ".") + "."
-    known = {prefix + short for short in EQUIVALENT.get(name, {})}
-    equivalent = {k for k in statuses if k in known}
+    listed = {prefix + short for short in EQUIVALENT.get(name, {})}
+    # A listed mutant that a test kills was not equivalent after all: it counts as killed, and is reported.
+    equivalent = {k for k, v in statuses.items() if k in listed and v not in _KILLED}
     killed = sum(v in _KILLED for v in statuses.values())
     counted = len(statuses) - len(equivalent)
-    survivors = sorted(k for k, v in statuses.items() if v not in _KILLED and k not in equivalent)
-    return {"module": module, "tests": present, "mutants": len(statuses), "equivalent": len(equivalent),
-            "killed": killed, "statuses": {s: sum(v == s for v in statuses.values())
-                                           for s in sorted(set(statuses.values()))},
-            "score": killed / counted if counted else float("nan"), "survivors": survivors,
-            "surviving_equivalent": sorted(k for k in equivalent if statuses[k] not in _KILLED)}
+    return {"module": module, "tests": present, "rerun_of": None if rerun_of is None else str(rerun_of),
+            "mutants": len(statuses), "equivalent": len(equivalent), "killed": killed,
+            "statuses": {s: sum(v == s for v in statuses.values()) for s in sorted(set(statuses.values()))},
+            "score": killed / counted if counted else float("nan"),
+            "survivors": sorted(k for k, v in statuses.items() if v not in _KILLED and k not in equivalent),
+            "listed_but_killed": sorted(k for k, v in statuses.items() if k in listed and v in _KILLED)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,16 +200,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workdir", type=Path, default=None, help="scratch folder (default: a new one)")
     parser.add_argument("--report", action="store_true",
                         help="do not run: report the mutants of an earlier run in --workdir")
+    parser.add_argument("--rerun-survivors-of", type=Path, default=None, metavar="WORKDIR",
+                        help="run only the mutants that survived in this earlier --workdir (same module, "
+                             "fewer tests); the ones it killed keep that verdict")
     args = parser.parse_args(argv)
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="glad_mutation_"))
     results = {}
     for name in args.scope or list(SCOPES):
-        results[name] = run_scope(name, args.rev, workdir, args.report)
+        results[name] = run_scope(name, args.rev, workdir, args.report, args.rerun_survivors_of)
         r = results[name]
         print(f"{name}: {r['killed']}/{r['mutants'] - r['equivalent']} killed ({100 * r['score']:.1f} %), "
               f"{r['equivalent']} equivalent; statuses {r['statuses']}", flush=True)
         for survivor in r["survivors"]:
             print(f"  survived: {survivor}")
+        for listed in r["listed_but_killed"]:
+            print(f"  listed as equivalent but killed: {listed}")
     if args.out is not None:
         args.out.write_text(json.dumps({"rev": args.rev, "results": results}, indent=1))
     return 0
