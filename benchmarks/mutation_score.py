@@ -76,6 +76,8 @@ EQUIVALENT: dict[str, dict[str, str]] = {
                         _NOOP),
         **dict.fromkeys(_m(_GLAD + "encode", 28), "return_attention=True in encode: built, then dropped"),
         **dict.fromkeys(_m(_AME + "__init__", 5, 25, 28), "AME's seed: AME draws no Gumbel noise"),
+        **dict.fromkeys(_m(_TE + "__init__", 2), "the base class's default seed: each subclass passes one"),
+        **dict.fromkeys(_m(_AME + "_local_features", 8), "points.to(None): float32 already; cat promotes"),
         **dict.fromkeys(_m("x__constructor", *range(1, 7)), _IMPORT),
     },
     "attention": {
@@ -132,6 +134,7 @@ def _configure(dest: Path, module: str, tests: list[str]) -> None:
                f'only_mutate = ["{module}"]\n'
                f"pytest_add_cli_args_test_selection = [{args}]\n"
                'pytest_add_cli_args = ["-q", "-x"]\n'
+               'also_copy = ["recipes", "checkpoints", "examples", "docs"]\n'  # files tests read or run
                'process_isolation = "forkserver"\n'  # torch is not fork-safe once it ran the stats pass
                "use_git_change_detection = false\n")
     with open(dest / "pyproject.toml", "a") as f:
