@@ -61,7 +61,7 @@ def _m(function: str, *numbers: int) -> list[str]:
     return [f"{function}__mutmut_{n}" for n in numbers]
 
 
-_TE, _GLAD, _AME = "xǁTerrainEncoderǁ", "xǁGLADEncoderǁ", "xǁAMEEncoderǁ"
+_TE, _GLAD, _AME, _PPO = "xǁTerrainEncoderǁ", "xǁGLADEncoderǁ", "xǁAMEEncoderǁ", "xǁPPOTrainerǁ"
 
 #: Mutants no test can tell from the original, by scope and mutmut name (after the module's dotted path),
 #: with the reason; they are left out of the score.
@@ -101,6 +101,16 @@ EQUIVALENT: dict[str, dict[str, str]] = {
                          *_m("x_compute_reward_terms", 5, 8)], _CPU),
     },
     "observations": dict.fromkeys(_m("x_gravity_in_base", 4, 7), _CPU),
+    "trainer_update": {
+        **dict.fromkeys(_m(_PPO + "update", 43, 46), _CPU),
+        **dict.fromkeys(_m(_PPO + "update", 78, 155, 158, 160), _NOOP + "; zip's strict on equal lengths"),
+        **dict.fromkeys(_m(_PPO + "update", 19), "std - 1e-8 for std + 1e-8: below float32 resolution at an "
+                                                  "advantage std near 1, and 0 / x is 0 at no spread"),
+        **dict.fromkeys(_m(_PPO + "update", 96, 97), "zero_grad(set_to_none=False): every parameter gets a "
+                                                      "gradient in every step, so Adam steps alike"),
+        **dict.fromkeys(_m("xǁ_ClipPPOLossKLǁ_log_weight", 3), "torchrl reads adv_shape only for composite "
+                                                                 "(tensordict) log-probabilities"),
+    },
     "feature_cnn": {
         **dict.fromkeys(_m("xǁFeatureCNNǁ__init__", 57, 68, 69, 97, 100, 107, 113), _NOOP),
         **dict.fromkeys(_m("xǁFeatureCNNǁforward", 20), "x[..., 2:4] of a 3-channel map is x[..., 2:3]"),

@@ -53,6 +53,9 @@ def trainer_and_batch(setup, monkeypatch):
     return trainer, batch.clone()
 
 
+_AVERAGED: list[set[int]] = []  # per optimiser step, the parameters whose gradients were averaged
+
+
 class _TwoIdenticalRanks(Distributed):
     """The collectives of a two-rank run whose ranks hold identical data, in one process: sums double,
     pooled statistics are over two copies, averaged gradients are unchanged. The real two-process runs are
@@ -66,7 +69,7 @@ class _TwoIdenticalRanks(Distributed):
         return both.mean(), both.std()
 
     def average_gradients_(self, params):
-        pass
+        _AVERAGED.append({id(p) for p in params})  # the mean of two equal gradients: unchanged
 
 
 def _ranks(trainer, monkeypatch, ranks):
@@ -244,10 +247,17 @@ def test_update_statistics_are_the_means_over_the_minibatch_steps(trainer_and_ba
     original = trainer.compute_loss
     monkeypatch.setattr(trainer, "compute_loss", lambda mb: outs.append(original(mb)) or outs[-1])
     seen = _record_minibatches(trainer, monkeypatch)
+    adv, target = _gae_by_hand(trainer, batch, PPO.gamma, PPO.lmbda)
+    explained = 1 - adv.var() / target.var()  # target - value = advantage: the critic's fit before the update
+    _AVERAGED.clear()
     stats = trainer.update(batch)
     assert len(outs) == 4
     for i, (mb, _, _) in enumerate(seen):  # epoch e, minibatch m: samples order[8e + 4m : 8e + 4m + 4]
         assert torch.equal(mb["action"], actions[order[4 * i:4 * i + 4]])
+        assert "next" not in mb.keys()  # GAE has used it; the minibatches do not copy it
+    assert stats["value_explained_variance"] == pytest.approx(float(explained), rel=1e-4)
+    params = {id(p) for p in trainer.optimizer.param_groups[0]["params"]}
+    assert _AVERAGED == ([params] * 4 if ranks == 2 else [])  # every step averages every parameter's gradient
     for key in ("loss_objective", "loss_critic", "loss_entropy", "entropy", "clip_fraction"):
         want = sum(float(o[key].detach()) for o in outs) / 4
         assert stats[key] == pytest.approx(want, rel=1e-5, abs=1e-7), key
@@ -270,8 +280,21 @@ def test_a_non_finite_loss_or_kl_stops_the_update_before_any_step(trainer_and_ba
         layer.bias.fill_(float("nan"))
     params = trainer.optimizer.param_groups[0]["params"]
     before = [p.detach().clone() for p in params]
-    message = r"^non-finite loss or KL at iteration 0 \(rank 0's losses: \{.*\}, KL \S+\)$"
+    message = r"^non-finite loss or KL at iteration 0 \(rank 0's losses: \{'loss_objective': .*\}, KL \S+\)$"
     with pytest.raises(NonFiniteError, match=message):
         trainer.update(batch)
     for p, b in zip(params, before, strict=True):
         assert torch.equal(p.detach().nan_to_num(), b.nan_to_num())
+
+
+def test_explained_variance_of_targets_with_a_small_spread(trainer_and_batch):
+    """1 - Var(target - value) / Var(target) for targets whose variance is far below 1 (values 0.01 apart)."""
+    from tensordict import TensorDict
+
+    trainer, _ = trainer_and_batch
+    target = torch.tensor([[0.01], [0.02], [0.03], [0.04]])
+    value = target + torch.tensor([[0.005], [-0.005], [0.005], [-0.005]])
+    td = TensorDict({"value_target": target, "state_value": value}, batch_size=[4])
+    want = 1 - (target - value).var() / target.var()  # 1 - (1/3 * 1e-4) / (5/3 * 1e-4) = 0.8
+    assert float(want) == pytest.approx(0.8, rel=1e-4)
+    assert trainer._explained_variance(td) == pytest.approx(float(want), rel=1e-4)
