@@ -163,6 +163,13 @@ def _statuses(folder: Path) -> dict[str, str]:
     return statuses
 
 
+def _in_scope(statuses: dict[str, str], globs: tuple[str, ...] | None) -> dict[str, str]:
+    """The mutants whose names match one of ``globs`` (None: all)."""
+    if globs is None:
+        return statuses
+    return {k: v for k, v in statuses.items() if any(fnmatch.fnmatch(k, g) for g in globs)}
+
+
 def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = False,
               rerun_of: Path | None = None) -> dict:
     """Mutate scope ``name`` in ``workdir/name`` and score it. ``rerun_of``: a folder of an earlier run of
@@ -170,7 +177,7 @@ def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = Fal
     its verdict (for a suite that only gained tests)."""
     module, tests, globs = SCOPES[name]
     folder = workdir / name
-    earlier = None if rerun_of is None else _statuses(rerun_of / name)
+    earlier = None if rerun_of is None else _in_scope(_statuses(rerun_of / name), globs)
     names = list(globs or ())
     if earlier is not None:
         names = sorted(k for k, v in earlier.items() if v not in _KILLED)
@@ -189,8 +196,7 @@ def run_scope(name: str, rev: str | None, workdir: Path, report_only: bool = Fal
     statuses = _statuses(folder)
     if earlier is not None:
         statuses = {k: statuses[k] if k in names else v for k, v in earlier.items()}
-    if globs is not None:
-        statuses = {k: v for k, v in statuses.items() if any(fnmatch.fnmatch(k, g) for g in globs)}
+    statuses = _in_scope(statuses, globs)
     prefix = module.removesuffix(".py").replace("/", ".") + "."
     listed = {prefix + short for short in EQUIVALENT.get(name, {})}
     # A listed mutant that a test kills was not equivalent after all: it counts as killed, and is reported.
