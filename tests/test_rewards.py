@@ -1,4 +1,4 @@
-"""Reward terms, env presets and standing commands."""
+"""Reward terms and env presets."""
 
 from __future__ import annotations
 
@@ -53,11 +53,13 @@ def _exp(v):
 
 def test_mjlab_tracking_kernels_include_the_off_axis_velocities():
     t = torch.tensor
-    terms = _walk_terms(n=1, command=t([[1.0, 0.0, 0.5]]), lin_vel_b=t([[0.5, 0.2, 0.1]]),
-                        ang_vel_b=t([[0.1, -0.2, 0.3]]))
-    # (1 - 0.5)^2 + 0.2^2 + 0.1^2 = 0.30 over sigma 0.25; (0.5 - 0.3)^2 + 0.1^2 + 0.2^2 = 0.09 over 0.5.
-    torch.testing.assert_close(terms["track_lin_vel"], torch.tensor([_exp(-1.2)]))
-    torch.testing.assert_close(terms["track_ang_vel"], torch.tensor([_exp(-0.18)]))
+    terms = _walk_terms(n=2, command=t([[1.0, 0.0, 0.5], [0.0, 0.0, 0.0]]),
+                        lin_vel_b=t([[0.5, 0.2, 0.1], [0.0, 0.0, 0.0]]),
+                        ang_vel_b=t([[0.1, -0.2, 0.3], [0.0, 0.0, 0.0]]))
+    # (1 - 0.5)^2 + 0.2^2 + 0.1^2 = 0.30 over sigma 0.25; (0.5 - 0.3)^2 + 0.1^2 + 0.2^2 = 0.09 over 0.5;
+    # the second robot tracks its zero command exactly.
+    torch.testing.assert_close(terms["track_lin_vel"], torch.tensor([_exp(-1.2), 1.0]))
+    torch.testing.assert_close(terms["track_ang_vel"], torch.tensor([_exp(-0.18), 1.0]))
     assert "track_lin_vel_xy" not in terms and "lin_vel_z" not in terms and "ang_vel_xy" not in terms
 
 
@@ -130,7 +132,7 @@ def test_swing_peak_grows_in_the_air_and_is_read_at_touchdown():
 
 
 def test_posture_std_table_must_cover_every_joint():
-    with pytest.raises(ValueError, match="left_hip_pitch_joint"):
+    with pytest.raises(ValueError, match="^posture std table has no entry for joint 'left_hip_pitch_joint'$"):
         per_joint_std(g1.JOINT_NAMES, (("knee", 0.3),))
     with pytest.raises(ValueError, match="must be > 0"):
         per_joint_std(("knee",), (("knee", 0.0),))
@@ -145,17 +147,6 @@ def test_presets_apply_before_overrides_and_are_recorded():
         make_config(1, preset="fast")
 
 
-def test_standing_commands_are_zero_including_the_yaw_rate():
-    env = make_env(num_envs=64, terrain="flat", seed=3, standing_fraction=0.5, preset="walk")
-    env.reset()
-    stand = env.commands.standing
-    assert 15 < int(stand.sum()) < 49
-    assert (env.commands.command[stand] == 0).all()
-    assert (env.commands.command[~stand, 0] > 0).all()
-    with pytest.raises(ValueError, match="standing_fraction"):
-        make_env(num_envs=1, terrain="flat", standing_fraction=1.5)
-
-
 def test_walk_preset_env_reports_its_terms():
     env = make_env(num_envs=2, terrain="flat", seed=0, preset="walk")
     td = env.reset()
@@ -164,3 +155,129 @@ def test_walk_preset_env_reports_its_terms():
     assert set(out["reward_terms"].keys()) == set(env.cfg.rewards.weights())
     total = sum(v for v in out["reward_terms"].values())
     torch.testing.assert_close(total, out["reward"])
+
+
+# -- the paper preset's legged_gym terms, each written from legged_gym's ``legged_robot.py`` ------------
+# (``_reward_<name>``; unitree_rl_gym's G1 env for ``alive``), on inputs whose every component differs, so
+# that a dropped axis, a sum turned into a mean or a sign flipped changes the number.
+def _paper_terms(**kw):
+    return compute_reward_terms(_inputs(n=kw.pop("n", 2), **kw), RewardConfig())
+
+
+def test_legged_gym_velocity_tracking_kernels_read_only_their_own_axes():
+    t = torch.tensor
+    cmd, lin, ang = t([[1.0, -0.5, 0.3], [0.0, 0.0, 0.0]]), t([[0.6, -0.2, 0.4], [0.1, 0.2, 3.0]]), \
+        t([[0.7, -0.3, -0.1], [5.0, 6.0, 0.5]])
+    terms = _paper_terms(command=cmd, lin_vel_b=lin, ang_vel_b=ang)
+    # tracking_lin_vel: exp(-sum((cmd_xy - v_xy)^2) / tracking_sigma), tracking_sigma 0.25; v_z ignored
+    torch.testing.assert_close(terms["track_lin_vel_xy"],
+                               t([_exp(-(0.4**2 + 0.3**2) / 0.25), _exp(-(0.1**2 + 0.2**2) / 0.25)]))
+    # tracking_ang_vel: exp(-(cmd_yaw - w_z)^2 / tracking_sigma); w_xy ignored
+    torch.testing.assert_close(terms["track_ang_vel_z"], t([_exp(-(0.4**2) / 0.25), _exp(-(0.5**2) / 0.25)]))
+    torch.testing.assert_close(terms["lin_vel_z"], t([0.4**2, 3.0**2]))  # square(v_z)
+    torch.testing.assert_close(terms["ang_vel_xy"], t([0.7**2 + 0.3**2, 25.0 + 36.0]))  # sum(square(w_xy))
+
+
+def test_legged_gym_orientation_torques_and_action_rate_are_sums_of_squares():
+    t = torch.tensor
+    gravity = t([[0.3, -0.4, -0.866], [0.0, 0.6, -0.8]])
+    torques = torch.zeros(2, 29)
+    torques[0, 0], torques[0, 28], torques[1, 5] = 3.0, -4.0, 10.0
+    action, prev = torch.zeros(2, 29), torch.zeros(2, 29)
+    action[0, 3], prev[0, 3], prev[1, 28] = 0.5, -0.25, 2.0
+    terms = _paper_terms(gravity_b=gravity, torques=torques, action=action, prev_action=prev)
+    torch.testing.assert_close(terms["orientation"], t([0.09 + 0.16, 0.36]))  # sum(square(g_xy))
+    torch.testing.assert_close(terms["torques"], t([9.0 + 16.0, 100.0]))  # sum(square(tau))
+    torch.testing.assert_close(terms["action_rate"], t([0.75**2, 4.0]))  # sum(square(a_prev - a))
+
+
+def test_legged_gym_feet_air_time_pays_at_first_contact_while_commanded_to_move():
+    """sum_feet (air_time - target) * first_contact, times (|cmd_xy| > 0.1): a long step earns, a short
+    one costs, and a command of exactly 0.1 m/s (or a yaw-only one) earns nothing."""
+    t = torch.tensor
+    cmd = t([[0.0, 0.5, 0.0], [0.3, -0.4, 0.0], [0.1, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    air = t([[0.7, 0.9], [0.1, 0.6], [0.9, 0.9], [0.9, 0.9]])
+    touchdown = t([[True, False], [True, True], [True, True], [True, True]])
+    terms = _paper_terms(n=4, command=cmd, air_time=air, touchdown=touchdown)
+    torch.testing.assert_close(terms["feet_air_time"], t([0.7 - 0.4, (0.1 - 0.4) + (0.6 - 0.4), 0.0, 0.0]))
+
+
+def test_legged_gym_collision_termination_and_the_unitree_alive_bonus():
+    """``collision``: the count of penalised contacts; ``termination``: 1 on a fall (a time-out is not one:
+    the env never sets ``terminated`` for it); ``alive``: unitree_rl_gym's 1 per step, here paid only on
+    steps that do not end in a fall (unitree_rl_gym pays it on that step too)."""
+    t = torch.tensor
+    fell = t([False, True, False])
+    terms = _paper_terms(n=3, undesired_count=t([0.0, 2.0, 3.0]), terminated=fell)
+    torch.testing.assert_close(terms["undesired_contacts"], t([0.0, 2.0, 3.0]))
+    torch.testing.assert_close(terms["termination"], t([0.0, 1.0, 0.0]))
+    torch.testing.assert_close(terms["alive"], t([1.0, 0.0, 1.0]))
+
+
+def test_paper_preset_weights_and_signs_follow_legged_gym_and_unitree_rl_gym():
+    """legged_gym's ``LeggedRobotCfg.rewards.scales`` (tracking 1.0 / 0.5, lin_vel_z -2.0, ang_vel_xy -0.05,
+    torques -1e-5, feet_air_time 1.0, collision -1.0, action_rate -0.01) with unitree_rl_gym's G1 changes
+    (orientation -1.0, dof_pos_limits -5.0; alive 0.15 and contact_no_vel -0.2, here ``feet_slip``) and this
+    suite's fall penalty -200: every penalty negative, every bonus positive, and nothing else on."""
+    assert RewardConfig().weights() == {
+        "track_lin_vel_xy": 1.0, "track_ang_vel_z": 0.5, "lin_vel_z": -2.0, "ang_vel_xy": -0.05,
+        "orientation": -1.0, "joint_limits": -5.0, "torques": -1e-5, "action_rate": -0.01,
+        "feet_air_time": 1.0, "feet_slip": -0.2, "undesired_contacts": -1.0, "termination": -200.0,
+        "alive": 0.15}
+    cfg = RewardConfig()
+    assert (cfg.track_lin_vel_xy.sigma, cfg.track_ang_vel_z.sigma, cfg.feet_air_time.target_s) == (0.25, 0.25,
+                                                                                                     0.4)
+
+
+def test_mjlabs_command_gates_are_strict_at_their_thresholds():
+    """mjlab: a term is on where ``|cmd_xy| + |yaw| > command_threshold`` and the posture std is the
+    standing one where the total speed is ``< walking_threshold``: exactly 0.05 is moving, and walking."""
+    stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+    q = stand.repeat(2, 1)
+    q[:, g1.JOINT_NAMES.index("left_knee_joint")] += 0.35
+    cmd = torch.tensor([[0.05, 0.0, 0.0], [0.0, 0.0, 0.05]])
+    vel = torch.tensor([[[3.0, 4.0, 0.0], [0.0, 0.0, 0.0]]]).repeat(2, 1, 1)
+    terms = _walk_terms(command=cmd, joint_pos=q, feet_vel_w=vel, foot_height=torch.zeros(2, 2),
+                        feet_contact=torch.zeros(2, 2, dtype=torch.bool))
+    torch.testing.assert_close(terms["foot_clearance"], torch.tensor([0.0, 0.0]))  # 0.05 is not > 0.05
+    torch.testing.assert_close(terms["posture"], torch.full((2,), _exp(-1 / 29)))  # the walking knee std
+    moving = _walk_terms(command=cmd * 1.01, feet_vel_w=vel, foot_height=torch.zeros(2, 2))
+    torch.testing.assert_close(moving["foot_clearance"], torch.tensor([0.1 * 5, 0.1 * 5]))
+
+
+def test_self_collisions_threshold_is_strict_and_a_term_without_a_formula_names_itself():
+    terms = _walk_terms(n=2, self_contact_force=torch.tensor([10.0, 10.01]))
+    torch.testing.assert_close(terms["self_collisions"], torch.tensor([0.0, 1.0]))
+    with pytest.raises(NotImplementedError, match=r"^RewardTerm must define its formula \(__call__\)$"):
+        RewardTerm()(_inputs(n=1))
+    with pytest.raises(ValueError, match=r"^posture std of joint 'knee' must be > 0, got -0.1$"):
+        per_joint_std(("knee",), (("knee", -0.1),))
+
+
+def test_joint_limits_about_an_off_centre_range():
+    """legged_gym ``dof_pos_limits``: -(q - low).clip(max=0) + (q - high).clip(min=0), with joint 0 on a
+    range [0, 2] rad whose middle is not 0 and the others on [-1, 1] (mjlab's soft range at factor 0.5:
+    [0.5, 1.5] and [-0.5, 0.5])."""
+    q = torch.zeros(2, 29)
+    q[0, 0], q[0, 1], q[1, 0] = 2.5, -1.2, 1.0
+    rng = torch.tensor([[-1.0, 1.0]]).repeat(29, 1)
+    rng[0] = torch.tensor([0.0, 2.0])
+    paper = compute_reward_terms(_inputs(n=2, joint_pos=q, joint_range=rng), RewardConfig())
+    torch.testing.assert_close(paper["joint_limits"], torch.tensor([0.5 + 0.2, 0.0]))
+    soft = make_config(1, **{"joint_limits.soft_limit_factor": 0.5}).rewards
+    q[1, 0] = 1.6
+    half = compute_reward_terms(_inputs(n=2, joint_pos=q, joint_range=rng), soft)
+    torch.testing.assert_close(half["joint_limits"], torch.tensor([(2.5 - 1.5) + (1.2 - 0.5), 1.6 - 1.5]))
+
+
+def test_touchdown_terms_charge_only_the_feet_that_touch_down():
+    """mjlab's ``feet_swing_height`` and ``soft_landing`` sum over first contacts only: a foot in the air
+    costs nothing, whatever its peak or force."""
+    from glad_rl.envs.rewards import RewardFunction
+
+    feet = dict(command=torch.tensor([[1.0, 0.0, 0.0]]), swing_peak=torch.tensor([[0.05, 0.3]]),
+                feet_force=torch.tensor([[[0.0, 0.0, 200.0], [0.0, 0.0, 900.0]]]),
+                touchdown=torch.tensor([[True, False]]))
+    terms = RewardFunction(make_config(1, preset="walk").rewards, g1.JOINT_NAMES)(_inputs(n=1, **feet))
+    torch.testing.assert_close(terms["foot_swing_height"], torch.tensor([0.5**2]))
+    torch.testing.assert_close(terms["soft_landing"], torch.tensor([200.0]))
