@@ -30,8 +30,8 @@ import numpy as np
 
 __all__ = ["JOINT_NAMES", "NUM_JOINTS", "STAND_QPOS", "STAND_JOINT_POS", "STAND_BASE_HEIGHT", "TERRAIN_GEOM",
            "FEET_CONTACT_GEOMS", "UNDESIRED_CONTACT_GEOMS", "FATAL_CONTACT_GEOMS", "COLLIDER_GROUPS",
-           "TORSO_BODY", "SensorLayout", "build_model", "terrain_pair_ids", "menagerie_g1_dir", "pd_gains",
-           "action_scale", "SPAWN_CLEARANCE"]
+           "TORSO_BODY", "FOOT_SITES", "SensorLayout", "build_model", "terrain_pair_ids", "menagerie_g1_dir",
+           "pd_gains", "action_scale", "SPAWN_CLEARANCE", "RAY_GROUP"]
 
 #: The 29 actuated joints in Unitree's order (= Menagerie's actuator and qpos order).
 JOINT_NAMES: tuple[str, ...] = (
@@ -64,10 +64,13 @@ STAND_BASE_HEIGHT = float(STAND_QPOS[2])
 SPAWN_CLEARANCE = 0.005
 
 TERRAIN_GEOM = "terrain"
+#: Geom group of :func:`build_model`'s ``ray_blocks`` (Menagerie's robot geoms are in groups 2-4).
+RAY_GROUP = 1
 TORSO_BODY = "torso_link"
 _ROOT_BODY = "pelvis"
 _FEET_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
-_FOOT_SITES = ("left_foot", "right_foot")
+#: Sites on the soles (Menagerie): where each foot meets the ground.
+FOOT_SITES = ("left_foot", "right_foot")
 FEET_CONTACT_GEOMS = tuple(f"{s}_foot{i}_collision" for s in ("left", "right") for i in (1, 2, 3))
 #: Contacts with the terrain that are penalised (knees, thighs, hips, arms, hands).
 UNDESIRED_CONTACT_GEOMS = tuple(
@@ -183,10 +186,10 @@ def _add_sensors(spec: mujoco.MjSpec) -> None:
     for i, body in enumerate(_FEET_BODIES):
         spec.add_sensor(name=f"feet_contact_{i}", type=contact, objtype=xbody, objname=body,
                         reftype=terrain, refname="world", intprm=[1 | 2, 3, 1])
-    for i, name in enumerate(_FOOT_SITES):
+    for i, name in enumerate(FOOT_SITES):
         spec.add_sensor(name=f"feet_pos_{i}", type=mujoco.mjtSensor.mjSENS_FRAMEPOS, objtype=site,
                         objname=name)
-    for i, name in enumerate(_FOOT_SITES):
+    for i, name in enumerate(FOOT_SITES):
         spec.add_sensor(name=f"feet_linvel_{i}", type=mujoco.mjtSensor.mjSENS_FRAMELINVEL, objtype=site,
                         objname=name)
     groups = (("undesired_contact_", UNDESIRED_CONTACT_GEOMS), ("fatal_contact_", FATAL_CONTACT_GEOMS))
@@ -239,7 +242,8 @@ def _kept_colliders(terrain_colliders: Sequence[str] | None) -> set[str]:
 
 def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_iterations: int = 20,
                 terrain_friction: float = 1.0, pd_natural_freq_hz: float = _NATURAL_FREQ_HZ,
-                terrain_colliders: Sequence[str] | None = None) -> mujoco.MjModel:
+                terrain_colliders: Sequence[str] | None = None,
+                ray_blocks: Sequence | None = None) -> mujoco.MjModel:
     """Compile G1 + terrain into one ``MjModel``.
 
     Args:
@@ -260,6 +264,9 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
             ``"feet"``. None (default): all 23 Menagerie robot-floor pairs. A dropped group passes through
             the terrain, and its contact sensors (undesired / fatal contact) stay in ``sensordata`` but
             always read 0.
+        ray_blocks: ``HeightGrid`` blocks (``grid.blocks()``) added as world hfield geoms ``ray_0``, ...
+            in :data:`RAY_GROUP` that collide with nothing, for a range sensor's ray casts restricted to
+            that group: the same surface as ``grid``, cheaper to ray-cast, and never the robot.
 
     Returns:
         The compiled model; its keyframe 0 (``"home"``) is Menagerie's, use :data:`STAND_QPOS` for the
@@ -301,6 +308,9 @@ def build_model(grid=None, *, timestep: float = 0.004, iterations: int = 10, ls_
                 solreffriction=pair.solreffriction, solimp=pair.solimp, margin=pair.margin, gap=pair.gap,
                 adhesion=pair.adhesion)
             target.geomname1, target.geomname2 = robot_geom, name
+    for k, block in enumerate(ray_blocks or ()):
+        geom = block.to_mujoco(spec, name=f"ray_{k}")
+        geom.group, geom.contype, geom.conaffinity = RAY_GROUP, 0, 0
     _add_sensors(spec)
     model = spec.compile()
     _set_pd_gains(model, pd_natural_freq_hz)

@@ -132,6 +132,34 @@ class HeightGrid:
         a, b = torch.maximum(fx, fy), torch.minimum(fx, fy)
         return h00 + a * (h_mid - h00) + b * (h11 - h_mid)
 
+    def blocks(self, flat_tolerance: float = 0.01, min_cells: int = 16) -> list[HeightGrid]:
+        """Rectangles of this grid (closed, sharing their edge grid lines, union exactly this surface):
+        split in halves along the longer side until a block is flat (height range <= ``flat_tolerance``
+        m) or at most ``min_cells`` cells along each side.
+
+        What this is for: MuJoCo's ray-hfield test walks the cells under the part of the ray inside the
+        hfield's bounding box, so one hfield with a 1 m pit costs tens of microseconds a ray; blocks keep
+        each box thin where the ground is flat and small where it is not.
+        """
+        if not (flat_tolerance >= 0 and min_cells >= 1):
+            raise ValueError(f"flat_tolerance must be >= 0 m and min_cells >= 1, got {flat_tolerance!r}, "
+                             f"{min_cells!r}")
+        out: list[tuple[int, int, int, int]] = []
+        todo = [(0, self.shape[0] - 1, 0, self.shape[1] - 1)]
+        while todo:
+            i0, i1, j0, j1 = todo.pop()
+            block = self.heights[i0:i1 + 1, j0:j1 + 1]
+            if np.ptp(block) <= flat_tolerance or max(i1 - i0, j1 - j0) <= min_cells:
+                out.append((i0, i1, j0, j1))
+            elif i1 - i0 >= j1 - j0:
+                mid = (i0 + i1) // 2
+                todo += [(i0, mid, j0, j1), (mid, i1, j0, j1)]
+            else:
+                mid = (j0 + j1) // 2
+                todo += [(i0, i1, j0, mid), (i0, i1, mid, j1)]
+        return [HeightGrid(self.heights[i0:i1 + 1, j0:j1 + 1], self.resolution, self.world_xy(i0, j0),
+                           self.base_thickness) for i0, i1, j0, j1 in sorted(out)]
+
     def __repr__(self) -> str:
         nx, ny = self.shape
         return f"HeightGrid({nx}x{ny}, resolution={self.resolution} m, origin={self.origin})"
