@@ -1,5 +1,6 @@
 """The shipped CPU-trained stand policy (``checkpoints/g1_stand_cpu.pt``): its provenance, and its ONNX
-export driving a plain MuJoCo G1 through the deployment runner, up for 5 s at the zero command."""
+export driving a plain MuJoCo G1 through the deployment runner, up for 5 s at the zero command, and up for
+10 s on the map the simulated LiDAR perception builds (flat ground, and the start of the 70 cm gap)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,9 @@ import numpy as np
 import pytest
 
 from glad_rl.deploy import export_policy
+from glad_rl.deploy.lidar.mid360 import Mid360Spec
 from glad_rl.deploy.rehearsal import rehearse
+from glad_rl.envs.terrain.real_courses import make_real_course
 from glad_rl.training import load_checkpoint, load_policy
 
 CHECKPOINTS = Path(__file__).resolve().parents[1] / "checkpoints"
@@ -40,6 +43,25 @@ def test_exported_stand_policy_stays_up_five_seconds_on_plain_mujoco(exported):
     assert not first.fell and first.time_s == pytest.approx(5.0)
     again = rehearse(exported.onnx_path, command=(0.0, 0.0, 0.0), seconds=5.0)
     np.testing.assert_array_equal(first.base_xy, again.base_xy)
+
+
+#: A quarter of the Mid-360's point rate keeps these 10 s rehearsals near a second of CPU each.
+SPARSE_LIDAR = {"spec": Mid360Spec(point_rate_hz=50_000), "seed": 0}
+
+
+def test_exported_stand_policy_stays_up_ten_seconds_on_the_lidar_map(exported):
+    """Deterministic: the same seed gives the same path; most of the map is the sensor's blind zone, filled."""
+    flat = rehearse(exported.onnx_path, command=(0.0, 0.0, 0.0), seconds=10.0, perception="lidar",
+                    lidar=SPARSE_LIDAR)
+    assert not flat.fell and flat.time_s == pytest.approx(10.0)
+    assert 0.3 < flat.hole_fraction.mean() < 0.9
+    again = rehearse(exported.onnx_path, command=(0.0, 0.0, 0.0), seconds=1.0, perception="lidar",
+                     lidar=SPARSE_LIDAR)
+    np.testing.assert_array_equal(again.base_xy, flat.base_xy[:len(again.base_xy)])
+    gap = make_real_course("gap")
+    start = rehearse(exported.onnx_path, command=(0.0, 0.0, 0.0), seconds=10.0, terrain=gap.grid,
+                     spawn_xy=gap.spawn_pose[:2], perception="lidar", lidar=SPARSE_LIDAR)
+    assert not start.fell and start.time_s == pytest.approx(10.0)
 
 
 def test_shipped_stand_policy_resumes_training(tmp_path, load_script):
