@@ -8,7 +8,8 @@ timing per control step (each a 20 ms packet of 4,000 beams): **mapping** (``Lid
 the packet, sample the policy's 33 x 21 map) and **policy** (``PolicyRunner.step``: fill the holes, build
 the observation, run the ONNX actor on one thread). KISS-ICP's frame registration (10 Hz, its own thread
 on a robot, as FAST-LIO is) and the simulator's ray casting are timed apart. Prints median, p99 and max
-in ms.
+in ms, of wall time and of the thread's CPU time (``time.thread_time``: what the step costs without the
+other jobs of a shared machine; everything runs on the calling thread).
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def record(course, mixed_pixels: bool) -> tuple[list, list]:
 
 def stats(name: str, seconds) -> str:
     ms = 1000.0 * np.asarray(seconds)
-    return (f"{name:34s} median {np.median(ms):6.2f} ms   p99 {np.percentile(ms, 99):6.2f} ms   "
+    return (f"{name:38s} median {np.median(ms):6.2f} ms   p99 {np.percentile(ms, 99):6.2f} ms   "
             f"max {ms.max():6.2f} ms   (n={len(ms)})")
 
 
@@ -67,18 +68,19 @@ def main() -> None:
     runner = PolicyRunner(onnx, threads=1)
     state = RobotState(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), g1.STAND_JOINT_POS.copy(), np.zeros(29))
 
-    mapping, policy, both = [], [], []
+    wall, cpu = {"mapping": [], "policy": []}, {"mapping": [], "policy": []}
     pipeline = LidarMapping("given")
     pipeline.initialize(rec.support, rec.t_map_sensor[0])
     for points, stamp, t_ms, t_sb in rec.packets():
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.thread_time()
         height_map = pipeline.update(points, stamp, t_sb, t_ms)
-        t1 = time.perf_counter()
+        w1, c1 = time.perf_counter(), time.thread_time()
         runner.step(state, (0.0, 0.0, 0.0), height_map)
-        t2 = time.perf_counter()
-        mapping.append(t1 - t0)
-        policy.append(t2 - t1)
-        both.append(t2 - t0)
+        w2, c2 = time.perf_counter(), time.thread_time()
+        wall["mapping"].append(w1 - w0)
+        wall["policy"].append(w2 - w1)
+        cpu["mapping"].append(c1 - c0)
+        cpu["policy"].append(c2 - c1)
 
     kiss = LidarMapping("kiss", rec.t_map_sensor[0])
     register = []
@@ -91,9 +93,10 @@ def main() -> None:
 
     print(f"course {args.course}, {len(rec.stamps)} control steps, {int(np.mean(rec.counts))} returns a "
           f"packet, mixed pixels {'on' if args.mixed_pixels else 'off'}")
-    print(stats("mapping (fuse + policy map)", mapping))
-    print(stats("policy (fill + observation + ONNX)", policy))
-    print(stats("mapping + policy", both))
+    for kind, times in (("wall", wall), ("CPU", cpu)):
+        print(stats(f"{kind}: mapping (fuse + policy map)", times["mapping"]))
+        print(stats(f"{kind}: policy (fill + obs + ONNX)", times["policy"]))
+        print(stats(f"{kind}: mapping + policy", np.add(times["mapping"], times["policy"])))
     print(stats("KISS-ICP frame registration (10 Hz)", register))
     print(stats("simulated Mid-360 ray casting", scan))
 

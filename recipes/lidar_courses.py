@@ -9,7 +9,8 @@ the mixed-pixel model off and on, and once with KISS-ICP (its drift). Writes ``l
 true map beside the LiDAR-built ones, standing and mid-course) to ``--img-dir`` and every number to
 ``--json``, and prints the tables. ``--stand-seconds S`` (0: skip) also rehearses ``--checkpoint``'s ONNX
 export for S s at each course start, on the true map, the LiDAR map and the LiDAR map with mixed pixels
-and with KISS-ICP (``glad_rl.deploy.rehearse``).
+and with KISS-ICP (``glad_rl.deploy.rehearse``). ``--stand-seeds N`` repeats the LiDAR rehearsals with N
+noise seeds.
 """
 
 from __future__ import annotations
@@ -34,20 +35,22 @@ def draw(course: str, snapshots: dict, path: Path) -> None:
     import numpy as np
 
     rows = list(snapshots)
-    fig, axes = plt.subplots(len(rows), 3, figsize=(5.4, 2.75 * len(rows)), squeeze=False)
-    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.75")
+    fig, axes = plt.subplots(len(rows), 3, figsize=(6.0, 2.9 * len(rows)), squeeze=False)
+    cmap = matplotlib.colormaps["viridis"].with_extremes(bad="0.8")
     for r, moment in enumerate(rows):
         maps = snapshots[moment]
-        lo = min(np.nanmin(m[..., 2]) for m in maps.values())
-        hi = max(np.nanmax(m[..., 2]) for m in maps.values())
+        true_z = maps["true"][..., 2]
+        lo, hi = float(np.nanmin(true_z)) - 0.05, float(np.nanmax(true_z)) + 0.05
         for c, (label, m) in enumerate(maps.items()):
             ax = axes[r, c]
             image = ax.imshow(m[::-1, ::-1, 2], cmap=cmap, vmin=lo, vmax=hi, interpolation="nearest")
-            ax.set_title(f"{label}\n{moment}", fontsize=7)
+            ax.set_title(label, fontsize=7)
             ax.set_xticks([])
             ax.set_yticks([])
-        fig.colorbar(image, ax=axes[r].tolist(), shrink=0.8, label="z - base z (m)")
-    fig.suptitle(f"{course}: the policy's 33 x 21 map (forward up)", fontsize=8)
+        axes[r, 0].set_ylabel(moment, fontsize=7)
+        bar = fig.colorbar(image, ax=axes[r].tolist(), shrink=0.8)
+        bar.set_label("z - base z (m); grey: hole", fontsize=7)
+    fig.suptitle(f"{course}: the policy's 33 x 21 map, forward up", fontsize=8)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=70)
     plt.close(fig)
@@ -62,13 +65,15 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0, help="the sensor noise's seed")
     p.add_argument("--stand-seconds", type=float, default=10.0, help="rehearsal at each start, s (0: none)")
     p.add_argument("--checkpoint", default="checkpoints/g1_stand_cpu.pt", help="policy for the rehearsals")
+    p.add_argument("--stand-seeds", type=int, default=1, help="noise seeds of the LiDAR rehearsals")
     args = p.parse_args(argv)
     courses = [c for c in args.courses.split(",") if c]
     unknown = [c for c in courses if c not in COURSES]
     if unknown or not courses:
         fail(PROG, f"--courses: unknown course(s) {unknown}; choose from {list(COURSES)}")
-    if args.stand_seconds < 0:
-        fail(PROG, f"--stand-seconds must be >= 0, got {args.stand_seconds}")
+    if args.stand_seconds < 0 or args.stand_seeds < 1:
+        fail(PROG, f"--stand-seconds must be >= 0 and --stand-seeds >= 1, got {args.stand_seconds}, "
+                   f"{args.stand_seeds}")
     if args.stand_seconds and not Path(args.checkpoint).is_file():
         fail(PROG, f"--checkpoint {args.checkpoint!r} not found")
 
@@ -84,7 +89,7 @@ def main(argv: list[str] | None = None) -> None:
         course = make_real_course(name)
         x0 = course.spawn_pose[0]
         mid = 2.0 + (course.start_x + 0.3 - x0) / 0.5  # the base 0.3 m into the course
-        times = {"standing at the start": 2.0, "carried, 0.3 m into the course": mid}
+        times = {"standing at the start": 2.0, "carried 0.3 m into the course": mid}
         entry, snaps = {}, {moment: {} for moment in times}
         for label, kw in (("LiDAR", {}), ("LiDAR, mixed pixels", {"mixed_pixels": True}),
                           ("LiDAR, KISS-ICP", {"odometry": "kiss"})):
@@ -101,15 +106,20 @@ def main(argv: list[str] | None = None) -> None:
         draw(name, snaps, Path(args.img_dir) / f"lidar_{name}.png")
         if onnx is not None:
             entry["stand"] = {}
-            for label, kw in (("true map", {"perception": "truth"}), ("LiDAR", {"perception": "lidar"}),
-                              ("LiDAR, mixed pixels",
-                               {"perception": "lidar", "lidar": {"mixed_pixels": True}}),
-                              ("LiDAR, KISS-ICP", {"perception": "lidar", "lidar": {"odometry": "kiss"}})):
-                r = rehearse(onnx, command=(0.0, 0.0, 0.0), seconds=args.stand_seconds, terrain=course.grid,
-                             spawn_xy=course.spawn_pose[:2], **kw)
-                entry["stand"][label] = {"fell": r.fell, "time_s": r.time_s, "drift_m": float(
-                    (r.distance_x**2 + r.lateral_y**2) ** 0.5), "holes": float(r.hole_fraction.mean())}
-                print(f"{name:9s} stand {label:20s} {entry['stand'][label]}", flush=True)
+            for label, lidar in (("true map", None), ("LiDAR", {}),
+                                 ("LiDAR, mixed pixels", {"mixed_pixels": True}),
+                                 ("LiDAR, KISS-ICP", {"odometry": "kiss"})):
+                entry["stand"][label] = []
+                for seed in range(1 if lidar is None else args.stand_seeds):
+                    r = rehearse(onnx, command=(0.0, 0.0, 0.0), seconds=args.stand_seconds,
+                                 terrain=course.grid, spawn_xy=course.spawn_pose[:2],
+                                 perception="truth" if lidar is None else "lidar",
+                                 lidar=None if lidar is None else {**lidar, "seed": seed})
+                    entry["stand"][label].append({"fell": r.fell, "time_s": r.time_s, "drift_m": float(
+                        (r.distance_x**2 + r.lateral_y**2) ** 0.5), "holes": float(r.hole_fraction.mean())})
+                    print(f"{name:9s} stand {label:20s} seed {seed} {entry['stand'][label][-1]}", flush=True)
+        entry["snapshots"] = {moment: {label: m[..., 2].tolist() for label, m in maps.items()}
+                              for moment, maps in snaps.items()}
         results[name] = entry
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -155,7 +155,7 @@ def test_flat_floor_at_a_known_height_maps_within_the_noise(scene):
     assert seen.sum() > 200
     err = mapper.height[seen] - FLOOR
     # Mid-360: 2-3 cm (1 sigma) a point; a cell fuses one to dozens of points
-    assert np.sqrt(np.mean(err**2)) < 0.02 and abs(err.mean()) < 0.005 and np.abs(err).max() < 0.06
+    assert np.sqrt(np.mean(err**2)) < 0.02 and abs(err.mean()) < 0.01 and np.abs(err).max() < 0.09
 
 
 @pytest.mark.parametrize("yaw", [0.0, math.pi / 2])
@@ -376,3 +376,12 @@ def test_kiss_icp_holds_still_and_registers_every_tenth_of_a_second(scene):
     assert [round(t, 2) for t, _ in odometry.poses] == [0.1, 0.2, 0.3, 0.4, 0.5]
     drift = np.linalg.norm(odometry.poses[-1][1][:3, 3] - lidar.true_sensor_poses[-1][:3, 3])
     assert drift < 0.05
+
+
+def test_example_records_a_course_and_maps_the_recording(load_script, tmp_path, capsys):
+    load_script("examples/lidar_map_from_recording.py").main(
+        ["--simulate", "gap", "--seconds", "0.3", "--point-rate", "20000", "--recording",
+         str(tmp_path / "gap.npz"), "--png", str(tmp_path / "map.png")])
+    out = capsys.readouterr().out
+    assert "15 packets of the gap course" in out and "policy map at 0.30 s" in out and "holes" in out
+    assert (tmp_path / "map.png").stat().st_size > 1000

@@ -135,3 +135,11 @@ def test_help_shows_the_defaults(load_script, script, defaults):
         after = text.split(f" {flag} ", 1)[1]
         assert f"(default: {default})" in after.split(" --")[0], (flag, after[:200])
     assert "(default: None)" not in text and "(default: False)" not in text
+
+
+def test_lidar_courses_refuses_a_bad_course_or_checkpoint_before_simulating(load_script, tmp_path, capsys):
+    main = load_script("recipes/lidar_courses.py").main
+    assert "unknown course(s) ['ladder']" in one_line_refusal(main, ["--courses", "stones,ladder"], capsys)
+    err = one_line_refusal(main, ["--checkpoint", str(tmp_path / "none.pt")], capsys)
+    assert "--checkpoint" in err and "not found" in err
+    assert "--stand-seconds must be >= 0" in one_line_refusal(main, ["--stand-seconds", "-1"], capsys)

@@ -47,8 +47,9 @@ def carried_base(course, t: float, stand_s: float = 2.0, speed: float = 0.5) -> 
 @dataclass
 class CarriedRun:
     """Per control step: ``time`` (s), ``base_x`` (m, true), ``rmse`` (m, valid cells), ``holes`` (fraction
-    of cells before filling), ``off`` (fraction of valid cells more than 10 cm off), ``drift`` (m, the
-    odometry's sensor position error); ``snapshots``: {label: (true map, LiDAR map)} (L, W, 3)."""
+    of cells before filling), ``off`` (fraction of valid cells more than 10 cm off), ``drift`` (m) and
+    ``tilt`` / ``yaw`` (deg): the odometry's sensor position error and its rotation error (the angle off
+    vertical of its z axis; the heading); ``snapshots``: {label: (true map, LiDAR map)} (L, W, 3)."""
 
     time: np.ndarray
     base_x: np.ndarray
@@ -56,6 +57,8 @@ class CarriedRun:
     holes: np.ndarray
     off: np.ndarray
     drift: np.ndarray
+    tilt: np.ndarray
+    yaw: np.ndarray
     snapshots: dict = field(default_factory=dict)
 
     def pooled(self, moving: bool) -> dict:
@@ -66,7 +69,8 @@ class CarriedRun:
         rmse = float(np.sqrt(np.nansum(self.rmse[pick] ** 2 * w) / w.sum()))
         return {"holes": float(self.holes[pick].mean()), "rmse": rmse,
                 "off": float(np.nansum(self.off[pick] * w) / w.sum()),
-                "max_drift": float(self.drift[pick].max())}
+                "max_drift": float(self.drift[pick].max()), "max_tilt_deg": float(self.tilt[pick].max()),
+                "max_yaw_deg": float(np.abs(self.yaw[pick]).max())}
 
 
 def carry_along(course, stand_s: float = 2.0, speed: float = 0.5, odometry: str = "given",
@@ -88,13 +92,17 @@ def carry_along(course, stand_s: float = 2.0, speed: float = 0.5, odometry: str 
         x = data.qpos[0]
         lidar_map = lidar.step(data, t, DT)
         pose = base_pose(data)
+        t_sb = np.linalg.inv(lidar.true_sensor_poses[-1]) @ pose
         true_map = truth(torch.tensor(pose[None, :3, 3], dtype=torch.float32),
                          torch.tensor([se3.yaw_of(pose)], dtype=torch.float32))[0].numpy()
         valid = np.isfinite(lidar_map[..., 2])
         err = lidar_map[..., 2][valid] - true_map[..., 2][valid]
-        drift = np.linalg.norm(lidar.pipeline.sensor_poses[-1][:3, 3] - lidar.true_sensor_poses[-1][:3, 3])
+        est, true = lidar.pipeline.sensor_poses[-1], lidar.true_sensor_poses[-1]
+        tilt = np.degrees(np.arccos(np.clip(est[:3, 2] @ true[:3, 2], -1.0, 1.0)))
+        yaw = np.degrees(np.angle(np.exp(1j * (se3.yaw_of(est @ t_sb) - se3.yaw_of(true @ t_sb)))))
         rows.append((t, x, np.sqrt(np.mean(err**2)) if err.size else np.nan, 1.0 - valid.mean(),
-                     np.mean(np.abs(err) > 0.1) if err.size else np.nan, drift))
+                     np.mean(np.abs(err) > 0.1) if err.size else np.nan,
+                     np.linalg.norm(est[:3, 3] - true[:3, 3]), tilt, yaw))
         for label, at in list(pending.items()):
             if t >= at - 1e-9:
                 snapshots[label] = (true_map, lidar_map)

@@ -116,8 +116,8 @@ class ElevationMapper:
         points = np.asarray(points_s, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3:
             raise ValueError(f"points must be (N, 3) in the sensor frame, got shape {points.shape}")
-        bad = ~np.isfinite(points).all(1)
-        if bad.any():
+        if not np.isfinite(points).all():
+            bad = ~np.isfinite(points).all(1)
             raise ValueError(f"{int(bad.sum())} of {len(points)} points are NaN or inf (first at row "
                              f"{int(np.argmax(bad))}); drop no-return points before fusing")
         pose = se3.check_pose("t_map_sensor", t_map_sensor)
@@ -135,10 +135,10 @@ class ElevationMapper:
         self._recentre(sensor[:2])
 
         p = se3.transform(pose, points)
-        rng = np.linalg.norm(points, axis=1)
+        rng = np.sqrt(np.einsum("ij,ij->i", points, points))
         cell = np.rint(p[:, :2] / cfg.resolution_m).astype(np.int64) - self.origin_index
         keep = ((rng > 0) & (p[:, 2] - sensor[2] <= cfg.max_height_above_sensor_m)
-                & (cell >= 0).all(1) & (cell < self.n).all(1))
+                & (cell.min(1) >= 0) & (cell.max(1) < self.n))
         p, rng, cell = p[keep], rng[keep], cell[keep]
         if not len(p):
             return 0
@@ -221,8 +221,8 @@ class ElevationMapper:
         sampler = self._policy_sampler
         if sampler is None or sampler.cfg != map_config:
             sampler = self._policy_sampler = ElevationMap(map_config, self, torch.device("cpu"))
-        base = torch.tensor(pose[None, :3, 3], dtype=torch.float32)
-        yaw = torch.tensor([se3.yaw_of(pose)], dtype=torch.float32)
+        base = torch.from_numpy(pose[None, :3, 3].astype(np.float32))
+        yaw = torch.from_numpy(np.array([se3.yaw_of(pose)], np.float32))
         return sampler(base, yaw)[0].numpy()
 
     def cell_centres(self) -> np.ndarray:

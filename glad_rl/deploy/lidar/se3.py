@@ -13,6 +13,9 @@ import numpy as np
 __all__ = ["check_pose", "extrapolate", "pose", "rpy_matrix", "so3_exp", "so3_log", "transform", "yaw_of"]
 
 
+_EYE3 = np.eye(3)
+
+
 def pose(rotation: np.ndarray, translation) -> np.ndarray:
     """(4, 4) transform from a (3, 3) rotation and a (3,) translation (m)."""
     out = np.eye(4)
@@ -80,8 +83,10 @@ def check_pose(name: str, t_ab) -> np.ndarray:
     if not np.isfinite(t).all():
         raise ValueError(f"{name} contains NaN or inf: {t.tolist()}")
     r = t[:3, :3]
-    err = float(np.abs(r.T @ r - np.eye(3)).max())
-    if err > 1e-6 or (t[3] != (0.0, 0.0, 0.0, 1.0)).any() or np.dot(np.cross(r[0], r[1]), r[2]) < 0:
+    err = float(np.abs(r.T @ r - _EYE3).max())
+    (a, b, c), (d, e, f), (g, h, i) = r.tolist()
+    det = a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+    if err > 1e-6 or t[3].tolist() != [0.0, 0.0, 0.0, 1.0] or det < 0:
         raise ValueError(f"{name} is not a rigid transform (|R^T R - I| = {err:.2g}, last row "
                          f"{t[3].tolist()})")
     return t
