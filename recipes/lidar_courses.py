@@ -7,10 +7,10 @@ Per course (``glad_rl.envs.terrain.real_courses``): the robot stands 2 s at the 
 carried to the finish at 0.5 m/s (``glad_rl.deploy.lidar.courses.carry_along``), with the true pose and
 the mixed-pixel model off and on, and once with KISS-ICP (its drift). Writes ``lidar_<course>.png`` (the
 true map beside the LiDAR-built ones, standing and mid-course) to ``--img-dir`` and every number to
-``--json``, and prints the tables. ``--stand-seconds S`` (0: skip) also rehearses ``--checkpoint``'s ONNX
-export for S s at each course start, on the true map, the LiDAR map and the LiDAR map with mixed pixels
-and with KISS-ICP (``glad_rl.deploy.rehearse``). ``--stand-seeds N`` repeats the LiDAR rehearsals with N
-noise seeds.
+``--json`` (updated course by course, other courses' entries kept), and prints the tables.
+``--stand-seconds S`` (0: skip) also rehearses ``--checkpoint``'s ONNX export for S s at each course start,
+on the true map, the LiDAR map and the LiDAR map with mixed pixels and with KISS-ICP
+(``glad_rl.deploy.rehearse``); ``--stand-seeds N`` repeats the LiDAR rehearsals with N noise seeds.
 """
 
 from __future__ import annotations
@@ -56,6 +56,34 @@ def draw(course: str, snapshots: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def markdown_tables(results: dict) -> str:
+    """The map-error, drift and stand tables of ``results`` (what ``--json`` holds) as markdown."""
+    lines = ["| course | map | standing: holes | standing: RMSE m | carried: holes | carried: RMSE m | "
+             "carried: cells > 10 cm off |", "|---|---|---|---|---|---|---|"]
+    for name, entry in results.items():
+        for label in ("LiDAR", "LiDAR, mixed pixels", "LiDAR, KISS-ICP"):
+            st, ca = entry[label]["standing"], entry[label]["carried"]
+            lines.append(f"| {name} | {label} | {st['holes']:.0%} | {st['rmse']:.3f} | {ca['holes']:.0%} | "
+                         f"{ca['rmse']:.3f} | {ca['off']:.1%} |")
+    lines += ["", "| course | path m | standing: drift m, tilt deg, yaw deg | "
+                  "carried: drift m, tilt deg, yaw deg |", "|---|---|---|---|"]
+    for name, entry in results.items():
+        kiss = entry["LiDAR, KISS-ICP"]
+        st, ca = kiss["standing"], kiss["carried"]
+        lines.append(f"| {name} | {kiss['path_m']:.1f} | {st['max_drift']:.3f}, {st['max_tilt_deg']:.2f}, "
+                     f"{st['max_yaw_deg']:.2f} | {ca['max_drift']:.3f}, {ca['max_tilt_deg']:.2f}, "
+                     f"{ca['max_yaw_deg']:.2f} |")
+    if all("stand" in entry for entry in results.values()):
+        labels = list(next(iter(results.values()))["stand"])
+        lines += ["", "| course | " + " | ".join(labels) + " |", "|---|" + "---|" * len(labels)]
+        for name, entry in results.items():
+            cells = [", ".join(f"fell at {r['time_s']:.1f} s" if r["fell"] else f"up {r['time_s']:.0f} s"
+                               for r in runs)
+                     for runs in entry["stand"].values()]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> None:
     p = OneLineErrorParser(prog=PROG, description=__doc__.splitlines()[0],
                            formatter_class=DefaultsHelpFormatter)
@@ -82,6 +110,8 @@ def main(argv: list[str] | None = None) -> None:
     from glad_rl.envs.terrain.real_courses import make_real_course
 
     results: dict = {}
+    if args.json and Path(args.json).is_file():  # runs may be split by course: keep the others
+        results = json.loads(Path(args.json).read_text())
     onnx = None
     if args.stand_seconds:
         onnx = export_policy(args.checkpoint, Path(tempfile.mkdtemp()) / "policy.onnx").onnx_path
@@ -121,9 +151,10 @@ def main(argv: list[str] | None = None) -> None:
         entry["snapshots"] = {moment: {label: m[..., 2].tolist() for label, m in maps.items()}
                               for moment, maps in snaps.items()}
         results[name] = entry
-    if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(results, indent=1))
+        if args.json:
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps(results, indent=1))
+    print(markdown_tables({name: results[name] for name in COURSES if name in results}))
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ def test_exported_stand_policy_stays_up_five_seconds_on_plain_mujoco(exported):
 SPARSE_LIDAR = {"spec": Mid360Spec(point_rate_hz=50_000), "seed": 0}
 
 
-def test_exported_stand_policy_stays_up_ten_seconds_on_the_lidar_map(exported):
+def test_exported_stand_policy_stays_up_ten_seconds_on_the_lidar_map(exported, one_torch_thread):
     """Deterministic (the same seed, the same path); most of the map is the sensor's blind zone, filled."""
     flat = rehearse(exported.onnx_path, command=(0.0, 0.0, 0.0), seconds=10.0, perception="lidar",
                     lidar=SPARSE_LIDAR)

@@ -2,10 +2,11 @@
 and then carried along the course at 0.5 m/s (kinematically, legs in the stand pose), so the figures do
 not wait for a walking policy.
 
-The base is carried along +x on the lane axis at the stand height above the route: the highest ground
-within 0.4 m along x and 0.1 m along y of it (so it bridges gaps and climbs treads, and steps onto the low
-blocks of the obstacle route). Errors are on the policy's 33 x 21 cells (z, m): the LiDAR map as the
-policy reads it (in the base frame the odometry estimates) against the true map at the true pose.
+The base is carried along +x on the lane axis at the stand height above the route: the highest ground up
+to ``MAX_CLIMB`` within 0.4 m along x and 0.1 m along y of it (so it bridges gaps, climbs treads and steps
+onto the low blocks of the obstacle route, and walks round suitcases and walls). Errors are on the
+policy's 33 x 21 cells (z, m): the LiDAR map as the policy reads it (in the base frame the odometry
+estimates) against the true map at the true pose.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from glad_rl.envs.robots import g1
 __all__ = ["CarriedRun", "carried_base", "carry_along", "route_height"]
 
 DT = 0.02  # s, the 50 Hz control period
+MAX_CLIMB = 0.5  # m: higher ground is walked round
 
 
 def route_height(grid, x: float, y: float = 0.0) -> float:
@@ -33,7 +35,8 @@ def route_height(grid, x: float, y: float = 0.0) -> float:
     res = grid.resolution
     i = np.arange(int(np.ceil((x - 0.4 - grid.origin[0]) / res)), int((x + 0.4 - grid.origin[0]) / res) + 1)
     j = np.arange(int(np.ceil((y - 0.1 - grid.origin[1]) / res)), int((y + 0.1 - grid.origin[1]) / res) + 1)
-    return float(grid.heights[np.clip(i, 0, grid.shape[0] - 1)][:, np.clip(j, 0, grid.shape[1] - 1)].max())
+    window = grid.heights[np.clip(i, 0, grid.shape[0] - 1)][:, np.clip(j, 0, grid.shape[1] - 1)]
+    return float(window[window <= MAX_CLIMB].max())
 
 
 def carried_base(course, t: float, stand_s: float = 2.0, speed: float = 0.5) -> tuple[float, float, float]:

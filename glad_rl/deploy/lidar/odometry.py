@@ -38,9 +38,12 @@ class KissOdometry:
 
     def __init__(self, initial_pose, frame_period: float = 0.1, voxel_size: float = 0.3,
                  max_range: float = 20.0, min_range: float = 0.1, threads: int = 1):
-        from kiss_icp.config import KISSConfig
-        from kiss_icp.config.config import DataConfig, MappingConfig, RegistrationConfig
-        from kiss_icp.kiss_icp import KissICP
+        try:
+            from kiss_icp.config import KISSConfig
+            from kiss_icp.config.config import DataConfig, MappingConfig, RegistrationConfig
+            from kiss_icp.kiss_icp import KissICP
+        except ImportError as err:
+            raise ImportError(f"KISS-ICP odometry needs kiss-icp: pip install -e '.[lidar]' ({err})") from err
 
         if not frame_period > 0:
             raise ValueError(f"frame_period must be > 0 s, got {frame_period!r}")

@@ -197,6 +197,7 @@ class SimulatedLidar:
         self._odometry, self._mapping, self._map_config = odometry, mapping, map_config
         self.pipeline: LidarMapping | None = None
         self.true_sensor_poses: list[np.ndarray] = []
+        self._support = np.zeros((0, 3))  # the feet at the first step, sensor frame
         self._record: list | None = [] if record else None
 
     def step(self, data: mujoco.MjData, stamp: float, duration: float) -> np.ndarray:
@@ -230,7 +231,7 @@ class SimulatedLidar:
         return Recording(np.concatenate(points) if points else np.zeros((0, 3)),
                          np.array([len(p) for p in points], np.int64), np.array(stamps, np.float64),
                          np.array(t_ms).reshape(-1, 4, 4), np.array(t_sb).reshape(-1, 4, 4),
-                         getattr(self, "_support", np.zeros((0, 3))))
+                         self._support)
 
     def save(self, path: str | os.PathLike) -> None:
         self.recording().save(path)
