@@ -331,6 +331,17 @@ def test_pipeline_refuses_a_missing_pose():
         LidarMapping("given").latest()
 
 
+def test_the_mapping_is_the_bridges_map_source():
+    """G1Bridge calls its map source each period: None until a packet came, then the newest map, stamped."""
+    mapping = LidarMapping("given")
+    assert mapping() is None
+    first = mapping.update(_down(-1.0), 12.5, np.eye(4), np.eye(4))
+    height_map, stamp = mapping()
+    assert height_map is first and stamp == 12.5
+    second = mapping.update(_down(-1.0), 12.52, np.eye(4), np.eye(4))
+    assert mapping()[0] is second and mapping()[1] == 12.52
+
+
 # -- transforms ---------------------------------------------------------------------------------------
 
 def test_urdf_rpy_and_constant_velocity_extrapolation():

@@ -45,7 +45,8 @@ BUTTONS = {"start": 1 << 2, "select": 1 << 3, "A": 1 << 8}
 
 class MapSource(Protocol):
     """Returns ``(height_map (33, 21, 3) float32, stamp_s)`` with ``stamp_s`` on ``time.monotonic()``'s
-    clock, or None while there is no map yet."""
+    clock, or None while there is no map yet: :class:`DdsMapSource`, or the LiDAR perception's
+    :class:`~glad_rl.deploy.lidar.perception.LidarMapping` fed in the same process."""
 
     def __call__(self) -> tuple[np.ndarray, float] | None: ...
 

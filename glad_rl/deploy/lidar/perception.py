@@ -3,8 +3,10 @@ front end.
 
 - :class:`LidarMapping`: point-cloud packets (N x 3 m in the sensor frame, a stamp in s), the sensor-to-base
   transform from the robot's kinematics, and either given poses (FAST-LIO on a robot, the simulator's
-  truth) or KISS-ICP's -> the policy's 33 x 21 map with NaN holes, at the packets' rate. It is a map
-  source (:class:`MapSource`): ``latest()`` returns the newest map and its stamp. No ROS.
+  truth) or KISS-ICP's -> the policy's 33 x 21 map with NaN holes, at the packets' rate. It is a
+  :class:`~glad_rl.deploy.g1_bridge.MapSource` of the G1 bridge: calling it returns the newest map and
+  its stamp (None before the first packet; stamp packets on ``time.monotonic()``'s clock to feed a
+  bridge). No ROS.
 - :class:`SimulatedLidar`: a :class:`~.mid360.Mid360` on a MuJoCo G1 feeding a :class:`LidarMapping`,
   one packet per control step; it can record what it fed (:meth:`SimulatedLidar.save`), a
   :class:`Recording` that :func:`map_recording` plays back as a user's own recording would be.
@@ -21,7 +23,6 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import mujoco
 import numpy as np
@@ -33,18 +34,11 @@ from glad_rl.deploy.lidar.odometry import KissOdometry
 from glad_rl.envs.config import MapConfig
 from glad_rl.envs.robots import g1
 
-__all__ = ["ODOMETRY", "LidarMapping", "MapSource", "Recording", "SimulatedLidar", "base_pose",
+__all__ = ["ODOMETRY", "LidarMapping", "Recording", "SimulatedLidar", "base_pose",
            "map_recording"]
 
 #: Pose sources of :class:`LidarMapping`: ``"given"`` with each packet (truth, FAST-LIO), or ``"kiss"``.
 ODOMETRY = ("given", "kiss")
-
-
-class MapSource(Protocol):
-    """Anything that hands the policy its map: ``latest()`` -> ((33, 21, 3) float32 base-frame map with NaN
-    z at holes, its stamp in s)."""
-
-    def latest(self) -> tuple[np.ndarray, float]: ...
 
 
 def base_pose(data: mujoco.MjData) -> np.ndarray:
@@ -113,6 +107,10 @@ class LidarMapping:
         """The newest policy map and its stamp (s); RuntimeError before the first packet."""
         if self._latest is None:
             raise RuntimeError("no map yet: update() has not been called")
+        return self._latest
+
+    def __call__(self) -> tuple[np.ndarray, float] | None:
+        """The bridge's map source: :meth:`latest`, or None before the first packet."""
         return self._latest
 
 
