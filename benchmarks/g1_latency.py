@@ -77,8 +77,8 @@ def main() -> None:
     runner = PolicyRunner(onnx)
     config = loopback_config()
     load_before = os.getloadavg()
-    with SimProcess(SimConfig(args.domain, config, tuple(map(tuple, runner.map_grid_xy.tolist())))) as sim:
-        node = DdsNode(args.domain, config)
+    with (SimProcess(SimConfig(args.domain, config, tuple(map(tuple, runner.map_grid_xy.tolist())))) as sim,
+          DdsNode(args.domain, config) as node):
         controller = G1Controller(runner, SafetyConfig(state_timeout_s=1.0), auto_advance=True)
         bridge = G1Bridge(node, controller, DdsMapSource(node)).start()
         if not bridge.wait_for_phase("policy", 30.0):

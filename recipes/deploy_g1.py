@@ -89,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         while bridge._thread.is_alive() and (end is None or time.monotonic() < end):
             time.sleep(0.1)
         bridge.stop()
+    node.close()
     print(f"ended in {bridge.phase} ({bridge.controller.reason or 'no fault'}): {bridge.timing_summary()}")
     if sim is not None:
         print(f"simulated G1: {sim.stats()['base_z']:.3f} m pelvis height")

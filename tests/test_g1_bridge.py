@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
 import time
 
@@ -46,7 +48,8 @@ def sim(runner):
 
 @pytest.fixture(scope="module")
 def node(sim):
-    return DdsNode(DOMAIN, loopback_config())
+    with DdsNode(DOMAIN, loopback_config()) as participant:  # deleted before the sim stops
+        yield participant
 
 
 def _spawn_qpos() -> np.ndarray:
@@ -269,3 +272,35 @@ def test_fast_codec_writes_the_bytes_cyclonedds_writes():
     assert fields["motor_state.temperature"][4].tolist() == [4, -4] and int(fields["tick"]) == 123456
     cmd = hg.LowCmd_(0, 5, [hg.MotorCmd_(1, 0.1 * i, 0.0, 0.0, 40.0, 2.0, i) for i in range(35)], [0] * 4, 77)
     assert cdr.LOWCMD.encode(cdr.LOWCMD.decode(cmd.serialize())) == cmd.serialize()
+
+
+_CLOSED_NODES = """
+import gc, sys, time
+from glad_rl.deploy import unitree_hg as hg
+from glad_rl.deploy.dds import LOWSTATE_TOPIC, DdsNode, loopback_config
+for attempt in range(2):  # closed, the domain can be configured again in the same process
+    node = DdsNode(int(sys.argv[1]), loopback_config())
+    got = []
+    node.subscribe(LOWSTATE_TOPIC, hg.LowState_, lambda sample, t: got.append(t), raw=True)
+    end = time.monotonic() + 10.0
+    while len(got) < 50 and time.monotonic() < end:
+        time.sleep(0.01)
+    assert len(got) >= 50, f"attempt {attempt}: {len(got)} states from the simulated G1"
+    node.close()
+    node.close()  # idempotent
+    del node
+    for _ in range(20):  # the listeners' reference cycles collected while the sim still publishes
+        gc.collect()
+        time.sleep(0.01)
+print("closed twice")
+"""
+
+
+def test_a_closed_node_leaves_no_listener_for_cyclone_to_call(sim):
+    """Left to the garbage collector, a reader's listener was freed before its reader and the next state
+    crashed the process (a segfault, seen in the suite); closed, the node takes states, is collected while
+    the sim publishes on, and the same domain opens again."""
+    done = subprocess.run([sys.executable, "-c", _CLOSED_NODES, str(DOMAIN)], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "closed twice"

@@ -100,7 +100,8 @@ def write_raw(writer: DataWriter, data: bytes) -> None:
 
 class DdsNode:
     """One DDS participant in ``domain_id`` configured by ``config`` (XML), with one writer and at most one
-    reader per topic, for the life of the node (no deletion races a listener callback).
+    reader per topic until :meth:`close` (a context manager: closed on exit); no deletion before then
+    races a listener callback.
 
     Default QoS on both ends, as Unitree's SDK channels use (reliable writers, best-effort readers). Every
     :meth:`subscribe` callback of a topic sees each sample its reader takes; :meth:`unsubscribe` stops one.
@@ -145,7 +146,7 @@ class DdsNode:
             now = time.monotonic()
             samples = take_raw(reader) if raw else reader.take(N=64)
             with self._lock:
-                callbacks = list(self._callbacks[name])
+                callbacks = list(self._callbacks.get(name, ()))
             for sample in samples:
                 for callback in callbacks:
                     callback(sample, now)
@@ -165,3 +166,31 @@ class DdsNode:
             callbacks = self._callbacks.get(name, [])
             if handle in callbacks:
                 callbacks.remove(handle)
+
+    def close(self) -> None:
+        """Delete the node's entities now: readers, writers, topics, the participant, then its domain (so a
+        new node may configure the domain again); idempotent.
+
+        Left to the garbage collector, a reader's listener (a ctypes callback in a reference cycle with this
+        node) can be freed before its reader is deleted, and the next sample or status Cyclone's thread
+        delivers jumps into freed memory: a segfault of the process seconds later, anywhere (seen in the
+        test suite). Cyclone's ``dds_delete`` waits for a callback in progress, so deleting in this order
+        first leaves nothing to call. The binding has no public delete: each entity's own finaliser
+        (``Entity.__del__``, which deletes it once and makes a later call a no-op) is called here, which is
+        sound only because ``cyclonedds`` is pinned exactly."""
+        with self._lock:
+            self._callbacks.clear()
+            entities = [reader for reader, _ in self._readers.values()]
+            entities += [*self._writers.values(), *self._topics.values()]
+            self._readers, self._writers, self._topics = {}, {}, {}
+            participant, self.participant = self.participant, None
+        if participant is None:
+            return
+        for entity in (*entities, participant, self.domain):  # outside the lock: a callback may take it
+            entity.__del__()
+
+    def __enter__(self) -> DdsNode:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

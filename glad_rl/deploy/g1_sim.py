@@ -413,7 +413,9 @@ class _SimNode:
 
 
 def _sim_main(cfg: SimConfig, conn) -> None:
-    _SimNode(cfg, conn).run()
+    node = _SimNode(cfg, conn)
+    with node.node:
+        node.run()
 
 
 class SimProcess:
