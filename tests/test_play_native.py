@@ -29,7 +29,10 @@ def x_display(monkeypatch):
     monkeypatch.setenv("DISPLAY", f":{number}")
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     yield f":{number}"
-    server.terminate()
+    import glfw
+
+    glfw.terminate()  # GLFW's connection to this display closes before the display goes (else at exit
+    server.terminate()  # Xlib finds it broken and exits the test process with status 1)
     server.wait(timeout=30)
 
 
