@@ -503,7 +503,7 @@ class SimProcess:
             try:
                 self._conn.send(("stop",))
             except (BrokenPipeError, OSError):
-                pass
+                pass  # the child is already going: joined (or killed) below all the same
             self.process.join(10.0)
             if self.process.is_alive():
                 self.process.kill()
