@@ -2,16 +2,22 @@
 
     python recipes/deploy_g1.py --policy policy.onnx --interface enp3s0      # a real G1 (domain 0)
     python recipes/deploy_g1.py --policy policy.onnx --sim --seconds 20      # the simulated G1 on loopback
+    python recipes/deploy_g1.py --policy walk.onnx --interface enp3s0 --sticks --max-vx 0.5  # walk by remote
 
 On the robot: zero torque first; Enter (or start on the remote) ramps to the stand pose in --ramp-s; Enter
 again (or A) hands over to the policy. Ctrl-C (or select) is an e-stop: damping, for good; a second Ctrl-C
-exits. The map comes from the glad/height_map topic (the simulated G1 publishes the ground truth); without a
-fresh map the bridge does not run the policy (damping). See the README's "On a real G1".
+exits. The policy's velocity command is --command (default zero: stand), or with --sticks the remote's sticks
+as in unitree_rl_gym's deploy_real.py (left stick forward: vx up to --max-vx; right stick sideways: yaw rate
+up to --max-yaw-rate; vx only forward, vy 0, as the paper trains); a command beyond the range the policy
+was trained on (its sidecar's env config) is refused. The map comes from the glad/height_map
+topic (the simulated G1 publishes the ground truth); without a fresh map the bridge does not run the policy
+(damping). See the README's "On a real G1".
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import threading
 import time
@@ -39,9 +45,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-timeout-s", type=float, default=0.04, help="damping when lowstate is older, s")
     p.add_argument("--map-timeout-s", type=float, default=0.2, help="damping when the map is older, s")
     p.add_argument(
+        "--max-joint-vel",
+        type=float,
+        default=10.0,
+        help="damping when a joint turns faster, rad/s (Unitree's joint_vel_out_of_limit default)",
+    )
+    p.add_argument(
         "--seconds", type=float, default=None, help="stop after this long (default: run until Ctrl-C)"
     )
+    command = p.add_mutually_exclusive_group()
+    command.add_argument(
+        "--command", default="0,0,0", help="fixed command: vx m/s, vy m/s, yaw rate rad/s, comma-separated"
+    )
+    command.add_argument("--sticks", action="store_true", help="the remote's sticks give the command")
+    p.add_argument("--max-vx", type=float, default=1.0, help="--sticks: vx at full deflection, m/s")
+    p.add_argument(
+        "--max-yaw-rate", type=float, default=0.5, help="--sticks: yaw rate at full deflection, rad/s"
+    )
     args = p.parse_args(argv)
+    try:
+        fixed = [float(v) for v in args.command.split(",")]
+    except ValueError:
+        fixed = []
+    if len(fixed) != 3 or not all(map(math.isfinite, fixed)):
+        p.error(f"--command must be three finite comma-separated numbers (vx,vy,yaw), got {args.command!r}")
     if not Path(args.policy).is_file():
         fail(PROG, f"--policy {args.policy}: no such file")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -50,15 +77,25 @@ def main(argv: list[str] | None = None) -> int:
         from glad_rl.deploy import PolicyRunner
         from glad_rl.deploy.dds import ROBOT_DOMAIN, DdsNode, interface_config, loopback_config
         from glad_rl.deploy.g1_bridge import DdsMapSource, G1Bridge
+        from glad_rl.deploy.g1_remote import StickCommand, check_trained_range
         from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig
     except ImportError as err:
         fail(PROG, f"{err}; install the g1 extra (README, 'On a real G1')")
     try:
         runner = PolicyRunner(args.policy)
         safety = SafetyConfig(
-            ramp_s=args.ramp_s, state_timeout_s=args.state_timeout_s, map_timeout_s=args.map_timeout_s
+            ramp_s=args.ramp_s,
+            state_timeout_s=args.state_timeout_s,
+            map_timeout_s=args.map_timeout_s,
+            max_joint_vel=args.max_joint_vel,
         )
-        controller = G1Controller(runner, safety, auto_advance=args.sim)
+        sticks = None
+        if args.sticks:
+            sticks = StickCommand(max_vx=args.max_vx, max_yaw_rate=args.max_yaw_rate)
+            check_trained_range(runner.meta, (0.0, args.max_vx), args.max_yaw_rate)
+        else:
+            check_trained_range(runner.meta, (fixed[0], fixed[0]), abs(fixed[2]), fixed[1])
+        controller = G1Controller(runner, safety, command=fixed, auto_advance=args.sim)
     except ValueError as err:
         fail(PROG, str(err))
     sim = None
@@ -70,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         node = DdsNode(SIM_DOMAIN, config)
     else:
         node = DdsNode(ROBOT_DOMAIN, interface_config(args.interface))
-    bridge = G1Bridge(node, controller, DdsMapSource(node))
+    bridge = G1Bridge(node, controller, DdsMapSource(node), sticks=sticks)
     if not args.sim:
 
         def keys():
@@ -83,8 +120,10 @@ def main(argv: list[str] | None = None) -> int:
         )
     with bridge.signals_estop():
         bridge.start()
+        released_xy = None
         if sim is not None and bridge.wait_for_phase("policy", 30.0):
             sim.release()  # out of the gantry once the policy holds the robot
+            released_xy = sim.stats()["base_xy"]
         end = None if args.seconds is None else time.monotonic() + args.seconds
         while bridge._thread.is_alive() and (end is None or time.monotonic() < end):
             time.sleep(0.1)
@@ -92,7 +131,12 @@ def main(argv: list[str] | None = None) -> int:
     node.close()
     print(f"ended in {bridge.phase} ({bridge.controller.reason or 'no fault'}): {bridge.timing_summary()}")
     if sim is not None:
-        print(f"simulated G1: {sim.stats()['base_z']:.3f} m pelvis height")
+        stats = sim.stats()
+        moved = ""
+        if released_xy is not None:
+            dx, dy = (b - a for a, b in zip(released_xy, stats["base_xy"], strict=True))
+            moved = f", moved {dx:+.3f} m along x and {dy:+.3f} m along y since its release"
+        print(f"simulated G1: {stats['base_z']:.3f} m pelvis height{moved}")
         sim.close()
     return 0
 

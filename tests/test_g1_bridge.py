@@ -1,8 +1,8 @@
 """The G1 bridge against the simulated G1 over a real DDS loopback (two processes, Cyclone DDS 0.10.2 on
-``lo``, multicast off, unicast peers 127.0.0.1 only, domain 37): the shipped stand policy stands 10 s, each
-injected fault ends in damping within one control period with no exception escaping and the torques within
-their limits, CRCs are checked on both sides. One simulated G1 serves the module; each test starts a
-bridge."""
+``lo``, multicast off, unicast peers 127.0.0.1 only, domain 37): the shipped stand policy stands 10 s, the
+remote's sticks set its command, each injected fault (a NaN stick among them) ends in damping within one
+control period with no exception escaping and the torques within their limits, CRCs are checked on both
+sides. One simulated G1 serves the module; each test starts a bridge."""
 
 from __future__ import annotations
 
@@ -23,6 +23,7 @@ from glad_rl.deploy import unitree_hg as hg  # noqa: E402
 from glad_rl.deploy.dds import LOWCMD_TOPIC, LOWSTATE_TOPIC, DdsNode, loopback_config, write_raw  # noqa: E402
 from glad_rl.deploy.g1_bridge import BUTTONS, DdsMapSource, G1Bridge  # noqa: E402
 from glad_rl.deploy.g1_messages import decode_lowstate, lowcmd_crc  # noqa: E402
+from glad_rl.deploy.g1_remote import StickCommand  # noqa: E402
 from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig  # noqa: E402
 from glad_rl.deploy.g1_sim import SimConfig, SimProcess  # noqa: E402
 from glad_rl.envs.robots import g1  # noqa: E402
@@ -60,15 +61,16 @@ def _spawn_qpos() -> np.ndarray:
 
 @pytest.fixture
 def bridge_factory(sim, node, runner):
-    """make(auto_advance=..., **safety) -> a started bridge on the robot hung again at the spawn pose."""
+    """make(auto_advance=..., sticks=..., **safety) -> a started bridge on the robot hung again at the spawn
+    pose."""
     made = []
 
-    def make(auto_advance=True, **safety):
+    def make(auto_advance=True, sticks=None, **safety):
         sim.pose(_spawn_qpos())
         _wait_for_a_state_after(node, sim.stats()["sim_time_s"])  # none of the previous pose reaches it
         controller = G1Controller(runner, SafetyConfig(**safety), auto_advance=auto_advance)
         source = DdsMapSource(node)
-        bridge = G1Bridge(node, controller, source).start()
+        bridge = G1Bridge(node, controller, source, sticks=sticks).start()
         made.append((bridge, source))
         return bridge
 
@@ -137,11 +139,11 @@ def test_shipped_stand_policy_stands_ten_seconds_through_the_bridge(sim, bridge_
     assert loop["steps"] > 500 and {"period_ms", "jitter_median_ms", "jitter_p99_ms"} <= set(loop)
 
 
-def _in_policy(bridge_factory, sim, state_timeout_s=0.15):
+def _in_policy(bridge_factory, sim, state_timeout_s=0.15, sticks=None):
     """A bridge in the policy phase, hung in the gantry. The fault tests use a 150 ms state-age bound: below
     the 200 ms drop they inject, above the late states of a loaded test machine, so that only the injected
     fault trips."""
-    bridge = bridge_factory(ramp_s=0.1, state_timeout_s=state_timeout_s)
+    bridge = bridge_factory(ramp_s=0.1, state_timeout_s=state_timeout_s, sticks=sticks)
     assert bridge.wait_for_phase("policy", 5.0), bridge.controller.reason
     time.sleep(0.1)
     sim.reset_extremes()
@@ -220,6 +222,36 @@ def test_estop_by_the_remotes_select_ends_in_damping_and_stays(sim, bridge_facto
         assert bridge.wait_for_phase("damping", 1.0)
         assert bridge.controller.reason == "select on the remote"
         _assert_damped(bridge, sim, bridge.estop_s)
+    finally:
+        sim.remote(0)
+
+
+def _wait_for(predicate, timeout_s: float = 1.0) -> bool:
+    end = time.monotonic() + timeout_s
+    while not predicate() and time.monotonic() < end:
+        time.sleep(0.005)
+    return predicate()
+
+
+def test_the_remotes_sticks_give_the_policy_its_command(sim, bridge_factory):
+    bridge = bridge_factory(auto_advance=False, sticks=StickCommand(max_vx=1.0, max_yaw_rate=0.5))
+    assert bridge.wait_for_phase("zero_torque", 5.0)
+    sim.remote(0, ly=0.6, rx=-0.4, lx=0.9)  # vx 0.6 m/s, yaw +0.2 rad/s; vy stays 0 (max_vy 0)
+    try:
+        assert _wait_for(lambda: np.allclose(bridge.controller.command, [0.6, 0.0, 0.2], atol=1e-6))
+    finally:
+        sim.remote(0)
+    assert _wait_for(lambda: np.array_equal(bridge.controller.command, [0.0, 0.0, 0.0]))
+    assert bridge.phase == "zero_torque"
+
+
+def test_a_nan_stick_ends_in_damping(sim, bridge_factory):
+    bridge = _in_policy(bridge_factory, sim, sticks=StickCommand())
+    sim.remote(0, ly=float("nan"))
+    try:
+        assert bridge.wait_for_phase("damping", 1.0)
+        assert bridge.controller.reason == "remote stick ly is not finite (nan)"
+        _assert_damped(bridge, sim, bridge.fault_s)
     finally:
         sim.remote(0)
 

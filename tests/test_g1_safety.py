@@ -267,6 +267,8 @@ def test_safety_config_refuses_non_positive_bounds():
         SafetyConfig(state_timeout_s=0)
     with pytest.raises(ValueError, match="damping_kd must be >= 0, got -1"):
         SafetyConfig(damping_kd=-1)
+    with pytest.raises(ValueError, match="max_joint_vel must be > 0, got -10"):
+        SafetyConfig(max_joint_vel=-10)
 
 
 def test_readings_reach_the_policy_and_targets_the_motors_in_the_policys_own_joint_order():

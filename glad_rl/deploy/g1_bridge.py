@@ -6,7 +6,9 @@ counted; NaN / range: one bad reading latches damping, even if the next good one
 control tick). Each period the newest reading and the newest map go to the controller, and its command is
 sent with the per-motor q, dq = 0, kp, kd, tau = 0, ``mode_pr`` PR, motors enabled, ``mode_machine`` echoed
 from the state, and Unitree's CRC. The robot's remote works as in unitree_rl_gym's ``deploy_real.py``: start
-begins the ramp, A hands over to the policy, select is an e-stop; so do :meth:`G1Bridge.advance` and
+begins the ramp, A hands over to the policy, select is an e-stop, and with ``sticks`` the sticks give the
+policy its velocity command (:class:`~glad_rl.deploy.g1_remote.StickCommand`; a non-finite stick is a
+faulty reading, which latches damping); so do :meth:`G1Bridge.advance` and
 :meth:`G1Bridge.estop` (SIGINT / SIGTERM under :meth:`G1Bridge.signals_estop`). The loop's period and jitter
 are kept per step and logged every ``log_every_s``.
 
@@ -32,16 +34,12 @@ import numpy as np
 from glad_rl.deploy import unitree_hg as hg
 from glad_rl.deploy.dds import LOWCMD_TOPIC, LOWSTATE_TOPIC, MAP_TOPIC, DdsNode, Latest, write_raw
 from glad_rl.deploy.g1_messages import decode_lowstate, encode_lowcmd, reading_from_lowstate
+from glad_rl.deploy.g1_remote import BUTTONS, StickCommand, remote_sticks
 from glad_rl.deploy.g1_safety import G1Controller, G1Reading, MotorCommand, check_reading
 
 __all__ = ["MapSource", "DdsMapSource", "G1Bridge", "StepRecord", "BUTTONS"]
 
 log = logging.getLogger(__name__)
-
-#: Bits of the remote's key word (``wireless_remote[2:4]``, little-endian), unitree_rl_gym
-#: ``deploy_real/common/remote_controller.py`` ``KeyMap``.
-BUTTONS = {"start": 1 << 2, "select": 1 << 3, "A": 1 << 8}
-
 
 class MapSource(Protocol):
     """Returns ``(height_map (33, 21, 3) float32, stamp_s)`` with ``stamp_s`` on ``time.monotonic()``'s
@@ -92,6 +90,8 @@ class G1Bridge:
         map_source: see :class:`MapSource`.
         log_every_s: how often the loop's timing is logged (INFO).
         history: how many :class:`StepRecord` are kept.
+        sticks: the remote's sticks set ``controller.command`` each period; None keeps the controller's
+            fixed command.
     """
 
     def __init__(
@@ -101,8 +101,9 @@ class G1Bridge:
         map_source: MapSource,
         log_every_s: float = 5.0,
         history: int = 10000,
+        sticks: StickCommand | None = None,
     ):
-        self.controller, self.map_source = controller, map_source
+        self.controller, self.map_source, self.sticks = controller, map_source, sticks
         self.dt = controller.dt
         self.n = len(controller.motors)
         self.log_every_s = log_every_s
@@ -116,6 +117,7 @@ class G1Bridge:
         self.estop_s: float | None = None  # when the e-stop came
         self._advance = False
         self._buttons = 0
+        self._stick_command: np.ndarray | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.node = node
@@ -130,9 +132,17 @@ class G1Bridge:
             return
         reading = reading_from_lowstate(msg, received_s, self.n)
         problem = check_reading(reading, self.controller.cfg, self.controller.motors)
+        stick_command = None
+        if self.sticks is not None:
+            try:
+                stick_command = self.sticks(remote_sticks(reading.wireless_remote))
+            except ValueError as err:
+                problem = problem or str(err)
         buttons = int.from_bytes(reading.wireless_remote[2:4], "little")
         with self._lock:
             self._reading = reading
+            if stick_command is not None:
+                self._stick_command = stick_command
             if problem is not None and self._fault is None:
                 self._fault, self.fault_s = problem, received_s
             pressed = buttons & ~self._buttons
@@ -164,7 +174,9 @@ class G1Bridge:
         """One control period now: controller step, then publish (if there is something to send)."""
         start = time.monotonic()
         with self._lock:
-            reading, fault = self._reading, self._fault
+            reading, fault, stick_command = self._reading, self._fault, self._stick_command
+        if stick_command is not None:
+            self.controller.command = stick_command
         if self._estop is not None:
             self.controller.estop(self._estop)
         elif fault is not None:

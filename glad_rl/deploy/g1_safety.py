@@ -61,7 +61,7 @@ class SafetyConfig:
     joint_margin_rad: float = 0.1
 
     def __post_init__(self):
-        for name in ("ramp_s", "state_timeout_s", "map_timeout_s"):
+        for name in ("ramp_s", "state_timeout_s", "map_timeout_s", "max_joint_vel"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         if not self.damping_kd >= 0:

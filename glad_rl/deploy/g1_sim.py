@@ -45,6 +45,7 @@ from glad_rl.deploy.g1_messages import (
     reading_from_lowstate,
 )
 from glad_rl.deploy.g1_motors import NUM_IDL_MOTORS
+from glad_rl.deploy.g1_remote import encode_remote
 from glad_rl.deploy.rehearsal import flat_ground_map, standing_g1
 from glad_rl.envs.robots import g1
 
@@ -81,7 +82,7 @@ class SimulatedG1:
         self._pending = None  # the newest valid LowCmd_ fields, applied at the next physics step
         self.counts = {"applied": 0, "rejected_crc": 0, "rejected_mode_machine": 0}
         self.last_targets: dict | None = None
-        self.faults = {"nan_motor": None, "remote": 0, "bad_crc": False}
+        self.faults = {"nan_motor": None, "remote": encode_remote(), "bad_crc": False}
         self.reset_extremes()
 
     @property
@@ -149,7 +150,7 @@ class SimulatedG1:
 
     def lowstate(self) -> bytes:
         """The serialized ``LowState_`` of now (``tick`` in ms of simulated time), with its CRC; the content
-        faults (one NaN joint, a wrong CRC: next state only; remote buttons) applied."""
+        faults (one NaN joint, a wrong CRC: next state only; the remote's keys and sticks) applied."""
         d = self.data
         w, x, y, z = quat = d.sensordata[self.imu["orientation"]]
         pad = np.zeros(NUM_IDL_MOTORS - self.n)
@@ -162,8 +163,6 @@ class SimulatedG1:
             math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
             math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
         ]
-        remote = np.zeros(40, np.uint8)
-        remote[2:4] = np.frombuffer(int(self.faults["remote"]).to_bytes(2, "little"), np.uint8)
         values = {
             "mode_pr": self.mode_pr,
             "mode_machine": self.mode_machine,
@@ -176,7 +175,7 @@ class SimulatedG1:
             "motor_state.q": q,
             "motor_state.dq": np.concatenate([d.qvel[self.vadr], pad]),
             "motor_state.tau_est": np.concatenate([d.actuator_force, pad]),
-            "wireless_remote": remote,
+            "wireless_remote": self.faults["remote"],
         }
         values["crc"] = lowstate_crc(values) ^ int(self.faults["bad_crc"])
         self.faults["bad_crc"] = False
@@ -222,6 +221,7 @@ class SimulatedG1:
             "torso_quat": d.xquat[self.torso].tolist(),
             "pelvis_gyro": d.sensordata[self.imu["gyro"]].tolist(),
             "base_z": float(d.qpos[2]),
+            "base_xy": d.qpos[:2].tolist(),
             "joint_q": d.qpos[self.qadr].tolist(),
             "hung": self.hung,
             "actuator_joints": list(self.joint_names),
@@ -374,7 +374,7 @@ class _SimNode:
         elif op == "freeze_map":
             self.map_frozen = bool(args[0])
         elif op == "remote":
-            sim.faults["remote"] = int(args[0])
+            sim.faults["remote"] = encode_remote(int(args[0]), **args[1])
         elif op == "release":
             sim.release()
         elif op == "pose":
@@ -426,7 +426,8 @@ class SimProcess:
     ``max_lag_ms``: how far its physics fell behind the wall clock, ``max_state_gap_ms``: the longest wall
     time between two published states, ``slipped_s``; :meth:`real_time` turns two into rates), ``log()``,
     ``reset_extremes()``, faults ``drop_state(s)``, ``nan_joint(motor)`` (the next state), ``bad_state_crc()``
-    (the next state), ``freeze_map(on)``, ``remote(buttons)``, and ``release()`` (out of the gantry),
+    (the next state), ``freeze_map(on)``, ``remote(buttons, **sticks)`` (held until the next call), and
+    ``release()`` (out of the gantry),
     ``pose(qpos)`` (hung again at ``qpos``, motors off).
     """
 
@@ -489,8 +490,10 @@ class SimProcess:
     def freeze_map(self, on: bool = True):
         self._ask("freeze_map", on)
 
-    def remote(self, buttons: int):
-        self._ask("remote", buttons)
+    def remote(self, buttons: int = 0, **sticks: float):
+        """Hold the remote's key word ``buttons`` and the named sticks (lx, rx, ry, ly in [-1, 1]; others 0)
+        until the next call."""
+        self._ask("remote", buttons, sticks)
 
     def release(self):
         self._ask("release")
