@@ -10,7 +10,9 @@ import torch
 from tensordict.nn import TensorDictModule
 
 from glad_rl.envs import make_env
+from glad_rl.eval import walk
 from glad_rl.eval.walk import (
+    JOINT_SPEED_BOUND,
     WALK_METRICS,
     WalkCheckConfig,
     run_walk,
@@ -43,6 +45,13 @@ def test_a_standing_robot_neither_walks_nor_falls():
     assert abs(m["forward_speed"]) < 0.05 and m["distance"] < 0.05
     assert m["tracking_error"] == pytest.approx(1.0, abs=0.05)  # it was asked for 1 m/s and stood
     assert m["yaw_drift"] < 0.1 and m["stance_slip"] < 0.05
+    assert m["fast_joint_steps"] == 0.0
+
+
+def test_the_fast_joint_bound_is_the_bridges():
+    from glad_rl.deploy.g1_safety import SafetyConfig
+
+    assert JOINT_SPEED_BOUND == SafetyConfig().max_joint_vel == 10.0
 
 
 def test_a_robot_that_cannot_hold_itself_up_falls(tmp_path):
@@ -64,7 +73,9 @@ def test_a_robot_that_cannot_hold_itself_up_falls(tmp_path):
 def test_speeds_are_over_the_robots_that_stayed_up(monkeypatch):
     """Robot 0 holds the stand pose; robot 1 drives every joint to the action clip and falls within a few
     steps. The gait metrics are robot 0's alone, the distance counts robot 1 where it fell; each number is
-    recomputed here from the env's own outputs, recorded step by step."""
+    recomputed here from the env's own outputs, recorded step by step. The joint-speed bound is lowered to
+    0.2 rad/s, so that the standing robot's small motions cross it in some steps and not in others."""
+    monkeypatch.setattr(walk, "JOINT_SPEED_BOUND", 0.2)
     env = stand_env(1.0, n=2)
     recorded = []
     step_and_maybe_reset, reset = env.step_and_maybe_reset, env.reset
@@ -88,6 +99,11 @@ def test_speeds_are_over_the_robots_that_stayed_up(monkeypatch):
     assert r.metrics["forward_speed"] == pytest.approx(float(v[:, 0].mean()), rel=1e-5)
     err = (v - torch.tensor([1.0, 0.0])).norm(dim=-1).mean()
     assert r.metrics["tracking_error"] == pytest.approx(float(err), rel=1e-5)
+    # critic proprio: base lin vel 3, ang vel 3, gravity 3, command 3, joint pos 29, then joint vel 29
+    dq = torch.stack([nxt["critic_proprio"][0, 41:70] for nxt in measured])
+    fast = (dq.abs() > 0.2).any(-1).float().mean()
+    assert 0.0 < float(fast) < 1.0
+    assert r.metrics["fast_joint_steps"] == pytest.approx(float(fast), rel=1e-6)
     last = torch.stack([steps[-1]["base_pos_w"][0, :2], steps[fell_at]["base_pos_w"][1, :2]])
     assert r.metrics["distance"] == pytest.approx(float((last - spawn).norm(dim=-1).mean()), rel=1e-5)
     assert walk_markdown([r]).splitlines()[2].split(" | ")[1] == "1/2"

@@ -12,7 +12,7 @@ from glad_rl.envs.robots.g1 import NUM_JOINTS
 from glad_rl.envs.rotations import quat_rotate_inverse
 
 __all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM", "gravity_in_base", "actor_proprio",
-           "critic_base_velocities"]
+           "critic_base_velocities", "critic_joint_velocities"]
 
 #: The actor's proprio vector, in order: (name, size, unit). Joints in ``g1.JOINT_NAMES`` order.
 PROPRIO_LAYOUT: tuple[tuple[str, int, str], ...] = (
@@ -32,6 +32,17 @@ def critic_base_velocities(critic_proprio: torch.Tensor) -> tuple[torch.Tensor, 
     """(base linear velocity (..., 3) m/s, base angular velocity (..., 3) rad/s), both noiseless and in the
     base frame, out of a critic proprio vector (..., 99)."""
     return critic_proprio[..., 0:3], critic_proprio[..., 3:6]
+
+
+def critic_joint_velocities(critic_proprio: torch.Tensor) -> torch.Tensor:
+    """(..., 29) noiseless joint velocities (rad/s, ``g1.JOINT_NAMES`` order) of a critic proprio
+    (..., 99)."""
+    start = 3
+    for name, size, _ in PROPRIO_LAYOUT:
+        if name == "joint_vel":
+            return critic_proprio[..., start:start + size]
+        start += size
+    raise AssertionError("PROPRIO_LAYOUT has no joint_vel")
 
 
 def gravity_in_base(quat_wxyz: torch.Tensor) -> torch.Tensor:

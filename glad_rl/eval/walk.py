@@ -11,7 +11,10 @@ time the check reports, per command, how many robots stayed up (``WalkResult.sta
 - ``fall_rate``: share of robots that terminated before the end;
 - ``distance`` (m): mean xy distance from the spawn at the end (fallen robots: where they fell);
 - ``air_time`` (s): mean swing duration of the touchdowns in the window;
-- ``stance_slip`` (m/s): mean horizontal foot speed while the foot stays in contact.
+- ``stance_slip`` (m/s): mean horizontal foot speed while the foot stays in contact;
+- ``fast_joint_steps``: share of the steps in which some joint turns faster than :data:`JOINT_SPEED_BOUND`
+  (10 rad/s), the G1 bridge's damping bound: each such step on the robot would have ended in damping. The
+  check samples at the policy's 50 Hz, the bridge at the state's 500 Hz, so on the robot it trips more often.
 
 Every metric but ``fall_rate`` and ``distance`` is over the robots that stayed up to the end: a falling
 robot's speed says nothing about walking. With none up they are NaN: ``-`` in the table, ``null`` in
@@ -34,17 +37,19 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import EnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type
 
-from glad_rl.envs.observations import critic_base_velocities
+from glad_rl.envs.observations import critic_base_velocities, critic_joint_velocities
 from glad_rl.eval.tables import strict_json
 
 __all__ = ["WalkCheckConfig", "WalkResult", "run_walk", "walk_check", "walk_markdown", "write_walk_results",
-           "WALK_METRICS", "ALL_ROBOT_METRICS"]
+           "WALK_METRICS", "ALL_ROBOT_METRICS", "JOINT_SPEED_BOUND"]
 
 #: Reported metrics, in table order, with their units.
 WALK_METRICS = {"forward_speed": "m/s", "tracking_error": "m/s", "yaw_drift": "rad", "fall_rate": "",
-                "distance": "m", "air_time": "s", "stance_slip": "m/s"}
+                "distance": "m", "air_time": "s", "stance_slip": "m/s", "fast_joint_steps": ""}
 #: The metrics over every robot; the others are over the robots that stayed up.
 ALL_ROBOT_METRICS = ("fall_rate", "distance")
+#: rad/s: the G1 bridge's ``SafetyConfig.max_joint_vel``, Unitree's ``joint_vel_out_of_limit`` default.
+JOINT_SPEED_BOUND = 10.0
 
 
 @dataclass
@@ -95,7 +100,7 @@ class _Window:
         z = dict(device=device)
         self.alive = torch.ones(n, dtype=torch.bool, **z)
         self.sums = {k: torch.zeros(n, **z) for k in
-                     ("speed", "err", "steps", "air", "touchdowns", "slip", "stance")}
+                     ("speed", "err", "steps", "air", "touchdowns", "slip", "stance", "fast")}
         self.heading = torch.zeros(n, **z)
         self.air = torch.zeros(n, 2, **z)  # s each foot has been off the ground, through the last step
         self.prev_foot: torch.Tensor | None = None
@@ -137,6 +142,7 @@ def run_walk(policy: TensorDictModuleBase, env: EnvBase, vx: float, cfg: WalkChe
         "distance": float((w.last_xy - w.spawn_xy).norm(dim=-1).mean()),
         "air_time": ratio("air", "touchdowns"),
         "stance_slip": ratio("slip", "stance"),
+        "fast_joint_steps": ratio("fast", "steps"),
     }
     return WalkResult(float(vx), n, fallen, metrics)
 
@@ -165,6 +171,8 @@ def _accumulate(w: _Window, nxt: TensorDictBase, vx: float, dt: float, measuring
         w.sums["speed"] += lin[:, 0] * m
         w.sums["err"] += (lin - cmd).norm(dim=-1) * m
         w.sums["steps"] += m
+        joint_speed = critic_joint_velocities(nxt.get("critic_proprio")).abs()
+        w.sums["fast"] += (joint_speed > JOINT_SPEED_BOUND).any(-1).float() * m
         w.heading += yaw_rate * dt * m
         touchdown = nxt.get("touchdown") & alive[:, None]
         w.sums["air"] += (swing * touchdown).sum(-1)
