@@ -25,6 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "recipes"))
 from plot_training import plot_panels, read_scalar  # noqa: E402
 
+from glad_rl.cli import parse_field_value  # noqa: E402
+
 CURVES = ("episode_length", "fall_rate", "lin_vel_error", "reward_per_step")
 
 
@@ -67,23 +69,13 @@ def train(tree: Path, seed: int, out: Path, overrides: dict, args: argparse.Name
     subprocess.run([sys.executable, "-c", _DRIVER, json.dumps(run)], env=env, check=True, cwd=tree)
 
 
-def parse_override(text: str) -> tuple[str, object]:
-    """``FIELD=VALUE`` with VALUE as JSON (numbers, true/false, null) or else a string."""
-    field, sep, value = text.partition("=")
-    if not sep or not field:
-        raise argparse.ArgumentTypeError(f"--override takes FIELD=VALUE, got {text!r}")
-    try:
-        return field, json.loads(value)
-    except json.JSONDecodeError:
-        return field, value
-
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--old", required=True, help="git revision of the old code")
     p.add_argument("--new", default=None, help="git revision of the new code (default: this working tree)")
     p.add_argument("--preset", default="walk")
-    p.add_argument("--override", type=parse_override, action="append", default=[],
+    p.add_argument("--override", type=parse_field_value, action="append", default=[],
                    help="FIELD=VALUE: an env config override of the new side (repeatable)")
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     p.add_argument("--iterations", type=int, default=200)

@@ -9,12 +9,13 @@ from __future__ import annotations
 import argparse
 import contextlib
 import importlib.util
+import json
 import os
 import sys
 from typing import NoReturn
 
 __all__ = ["DefaultsHelpFormatter", "OneLineErrorParser", "error", "fail", "importable", "one_line_errors",
-           "parse_bool", "plural", "quiet_warp"]
+           "parse_bool", "parse_field_value", "plural", "quiet_warp"]
 
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
 
@@ -27,6 +28,17 @@ def parse_bool(text: str) -> bool:
     if word in _FALSE:
         return False
     raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+def parse_field_value(text: str) -> tuple[str, object]:
+    """argparse type for ``FIELD=VALUE``: VALUE as JSON (numbers, true/false, null, lists), else a string."""
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, got {text!r}")
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value
 
 
 def error(prog: str, message: str) -> int:

@@ -149,6 +149,8 @@ def test_recipe_resume_takes_the_checkpoint_config(trained):
         config_from_args(parse_args(["--resume", str(path), "--num-envs", "8"]))
     with pytest.raises(ValueError, match="'ame'"):
         config_from_args(parse_args(["--resume", str(path), "--encoder", "ame"]))
+    with pytest.raises(ValueError, match="--env cannot be combined with --resume"):
+        config_from_args(parse_args(["--resume", str(path), "--iterations", "7", "--env", "alive=1"]))
 
 
 def test_recipe_refuses_what_it_would_ignore_or_mix(trained, load_script, tmp_path, monkeypatch, capsys):

@@ -107,6 +107,21 @@ def test_small_demo_config_refuses_unknown_names():
         small_demo_config(stage=2)
 
 
+@pytest.mark.parametrize(("argv", "says"), [
+    (["--env", "nope=1"], "--env: unknown env config field 'nope'"),
+    (["--env", "track_ang_vel=abc"], "--env: env config field 'rewards.track_ang_vel.weight' must be float"),
+])
+def test_a_bad_env_override_is_an_error_naming_it(argv, says):
+    with pytest.raises(ValueError, match=re.escape(says)):
+        config_from_args(parse_args(argv))
+
+
+def test_an_env_override_needs_the_form_field_equals_value(capsys):
+    with pytest.raises(SystemExit):
+        parse_args(["--env", "max_tilt_rad"])
+    assert "argument --env: expected FIELD=VALUE, got 'max_tilt_rad'" in capsys.readouterr().err
+
+
 def test_recipe_flags_build_typed_config():
     cfg, demo = config_from_args(parse_args([]))
     assert demo and cfg.num_envs == 4 and cfg.terrain == "flat" and cfg.backend == "cpu"
@@ -124,6 +139,12 @@ def test_recipe_flags_build_typed_config():
     assert cfg.env == make_config(1, compile_math=True)
     cfg, _ = config_from_args(parse_args(["--preset", "walk", "--amp", "true"]))
     assert cfg.env == make_config(1, "walk") and cfg.ppo.amp is True and cfg.ppo.compile is False
+    cfg, _ = config_from_args(parse_args(["--preset", "walk", "--env", "track_ang_vel=0", "--env",
+                                          "track_ang_vel_z=2.0", "--env", "track_ang_vel_z.sigma=0.5"]))
+    r = cfg.env.rewards
+    assert (r.track_ang_vel.weight, r.track_ang_vel_z.weight, r.track_ang_vel_z.sigma) == (0.0, 2.0, 0.5)
+    assert cfg.env == make_config(1, "walk", track_ang_vel=0.0, track_ang_vel_z=2.0,
+                                  **{"track_ang_vel_z.sigma": 0.5})
     with pytest.raises(SystemExit):
         parse_args(["--encoder", "transformer"])
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
-from glad_rl.cli import OneLineErrorParser, parse_bool
+from glad_rl.cli import OneLineErrorParser, parse_bool, parse_field_value
 from glad_rl.collectors import COLLECTORS
 from glad_rl.envs.backends import BACKEND_NAMES
 from glad_rl.envs.config import COURSE_NAMES, ENV_PRESETS
@@ -96,6 +96,11 @@ def parse_args(argv: list[str] | None = None, prog: str = "ppo_glad.py",
                    help="the env config's preset (glad_rl.envs.config.ENV_PRESETS): paper (legged_gym "
                         "terms), walk (mjlab's G1 velocity task) or stand (walk, every command zero) "
                         "(default paper)")
+    p.add_argument("--env", type=parse_field_value, action="append", metavar="FIELD=VALUE",
+                   help="an env config override of a new run, repeatable: a field of the preset's config by "
+                        "its dotted path, its name where unique, or a reward term's name for its weight "
+                        "(glad_rl.envs.config.override_names), VALUE as JSON; e.g. --env track_ang_vel=0 "
+                        "--env track_ang_vel_z=2.0 --env track_ang_vel_z.sigma=0.5")
     p.add_argument("--iterations", type=int,
                    help=f"total PPO iterations of the run, a resumed one included {defaults('iterations')}")
     p.add_argument("--seed", type=int, help=f"seed of everything random {defaults('seed')}")
@@ -150,10 +155,13 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     given = {k: v for k, v in vars(args).items() if v is not None and k not in LAUNCH_FLAGS}
     ppo_given = {k: given.pop(k) for k in list(given) if k in PPO_FLAGS}
     env_given = {"compile_math": True} if given.pop("compile_math", None) else {}  # a speed knob, resumable
+    env_flags = dict(given.pop("env", None) or ())
     preset = given.pop("preset", None)
     if given.get("terrain") == "curriculum":
         given["terrain"] = None  # TrainConfig's spelling of the stage's curriculum layout
     if args.resume is not None:
+        if env_flags:
+            raise ValueError("--env cannot be combined with --resume: a resumed run keeps its env config")
         return _resumed_config(args, given, ppo_given, env_given, preset), False
     if args.rewind:
         raise ValueError("--rewind needs --resume: it rewinds the run a resumed checkpoint belongs to")
@@ -161,7 +169,11 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
 
     demo = not args.paper_scale
     cfg = small_demo_config() if demo else TrainConfig()
-    cfg.env = make_config(given.pop("stage", cfg.stage), preset or cfg.env.preset, **env_given)
+    stage = given.pop("stage", cfg.stage)
+    try:
+        cfg.env = make_config(stage, preset or cfg.env.preset, **env_flags, **env_given)
+    except (ValueError, TypeError) as err:
+        raise ValueError(f"--env: {err}") from None
     for k, v in given.items():
         setattr(cfg, k, v)
     cfg.ppo = dataclasses.replace(cfg.ppo, **ppo_given)
