@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from glad_rl.envs import make_env
-from glad_rl.envs.config import RewardConfig
+from glad_rl.envs.config import RewardConfig, make_config
 from glad_rl.envs.observations import critic_base_velocities
 from glad_rl.envs.robots import g1
 
@@ -133,6 +133,25 @@ def test_each_reward_term_is_weight_times_policy_dt_times_legged_gyms_formula(en
         torch.testing.assert_close(nxt["reward"][:, 0], total)
         td = nxt
         prev = a
+
+
+def test_joint_vel_limits_reads_the_joint_velocities_of_the_state():
+    """Switched on (weight -1, a 0.5 rad/s bound so that random actions cross it), the term is
+    ``-dt * sum_j clip(|dq_j| - 0.5, 0, 1)`` of the backend's joint velocities after the step."""
+    cfg = make_config(1, joint_vel_limits=-1.0, **{"joint_vel_limits.limit": 0.5})
+    on = make_env(num_envs=N, terrain="flat", seed=0, fixed_command=COMMAND, config=cfg)
+    try:
+        td = on.reset()
+        for seed in (3, 4):
+            nxt = on.step(td.set("action", _actions(seed)))["next"]
+            dq = on.backend.qvel.double().numpy()[:, 6:]
+            want = -DT * np.clip(np.abs(dq) - 0.5, 0.0, 1.0).sum(-1)
+            assert (want < 0).all()
+            np.testing.assert_allclose(nxt["reward_terms", "joint_vel_limits"][:, 0].double().numpy(), want,
+                                       rtol=2e-4, atol=1e-7)
+            td = nxt
+    finally:
+        on.close()
 
 
 def test_the_env_scales_every_nonzero_term_by_its_signed_weight_and_dt(env, monkeypatch):

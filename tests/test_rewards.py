@@ -34,7 +34,7 @@ def _inputs(n=4, **kw):
     stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
     base = dict(lin_vel_b=z(n, 3), ang_vel_b=z(n, 3), gravity_b=torch.tensor([[0.0, 0.0, -1.0]]).repeat(n, 1),
                 torso_gravity_b=torch.tensor([[0.0, 0.0, -1.0]]).repeat(n, 1), torso_ang_vel_w=z(n, 3),
-                angular_momentum=z(n, 3), command=z(n, 3), joint_pos=stand.repeat(n, 1),
+                angular_momentum=z(n, 3), command=z(n, 3), joint_pos=stand.repeat(n, 1), joint_vel=z(n, 29),
                 joint_range=torch.stack((stand - 1, stand + 1), -1), joint_pos_stand=stand, torques=z(n, 29),
                 action=z(n, 29), prev_action=z(n, 29), feet_contact=torch.ones(n, 2, dtype=torch.bool),
                 touchdown=torch.zeros(n, 2, dtype=torch.bool), air_time=z(n, 2), feet_vel_w=z(n, 2, 3),
@@ -93,6 +93,22 @@ def test_joint_limits_use_mjlabs_soft_limits():
     torch.testing.assert_close(terms["joint_limits"], torch.tensor([0.05 + 0.1]))
     paper = compute_reward_terms(_inputs(n=1, joint_pos=q, joint_range=rng), RewardConfig())
     torch.testing.assert_close(paper["joint_limits"], torch.tensor([0.0]))  # factor 1: the hard range
+
+
+def test_joint_vel_limits_is_legged_gyms_dof_vel_limits_at_the_bridges_bound():
+    """sum_j clip(|dq_j| - 10 * factor, 0, 1): 10.5 -> 0.5, -12 -> 1 (the clip), 10 and 3 -> 0; robot 1 all
+    at 9.9 -> 0. With factor 0.9 (a 9 rad/s soft bound): 1 + 1 + 1 + 0 and 29 x 0.9."""
+    dq = torch.zeros(2, 29)
+    dq[0, :4] = torch.tensor([10.5, -12.0, 10.0, 3.0])
+    dq[1] = 9.9
+    on = RewardConfig().terms()["joint_vel_limits"]
+    assert on.weight == 0.0 and "joint_vel_limits" not in make_config(1, "walk").rewards.weights()
+    cfg = make_config(1, "walk", joint_vel_limits=-1.0)
+    terms = compute_reward_terms(_inputs(n=2, joint_vel=dq), cfg.rewards)
+    torch.testing.assert_close(terms["joint_vel_limits"], torch.tensor([1.5, 0.0]))
+    cfg = make_config(1, "walk", joint_vel_limits=-1.0, **{"joint_vel_limits.soft_limit_factor": 0.9})
+    terms = compute_reward_terms(_inputs(n=2, joint_vel=dq), cfg.rewards)
+    torch.testing.assert_close(terms["joint_vel_limits"], torch.tensor([3.0, 29 * 0.9]))
 
 
 def test_foot_terms_match_mjlabs_formulas_and_charge_only_a_robot_asked_to_move():

@@ -412,7 +412,7 @@ class G1LocomotionEnv(EnvBase):
         terms = self.rewards(RewardInputs(
             lin_vel_b=s["lin_vel_b"], ang_vel_b=s["ang_vel_b"], gravity_b=s["gravity_b"],
             torso_gravity_b=s["torso_gravity_b"], torso_ang_vel_w=s["torso_ang_vel_w"],
-            angular_momentum=s["angular_momentum"], command=cmd, joint_pos=s["q"],
+            angular_momentum=s["angular_momentum"], command=cmd, joint_pos=s["q"], joint_vel=s["qd"],
             joint_range=self._joint_range, joint_pos_stand=self._stand_q, torques=torques, action=action,
             prev_action=self.prev_action, feet_contact=contact, touchdown=touchdown,
             air_time=air_at_touchdown, feet_vel_w=s["foot_vel_w"], feet_force=s["feet_force"],

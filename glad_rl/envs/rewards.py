@@ -37,13 +37,14 @@ class RewardInputs:
     lin_vel_b, ang_vel_b: (N, 3) base (pelvis) velocities in the base frame (m/s, rad/s). gravity_b: (N, 3)
     unit gravity in the base frame; torso_gravity_b: the same in the ``torso_link`` frame. torso_ang_vel_w:
     (N, 3) rad/s, torso angular velocity in the world frame. angular_momentum: (N, 3) kg m^2/s, whole robot
-    about its centre of mass. command: (N, 3) (vx, vy, yaw rate). joint_pos: (N, J) rad; joint_range: (J, 2)
-    rad, the model's [low, high]; joint_pos_stand: (J,) rad. torques: (N, J) N m. action, prev_action:
-    (N, J). feet_contact, touchdown: (N, 2) bool. air_time: (N, 2) s at touchdown. feet_vel_w: (N, 2, 3) m/s.
-    feet_force: (N, 2, 3) N, net terrain contact force per foot. foot_height: (N, 2) m of the sole sites above
-    the terrain under them. swing_peak: (N, 2) m, the highest ``foot_height`` of the swing that ends at
-    this step's touchdown (0 elsewhere). self_contact_force: (N,) N, the strongest robot-robot contact (0:
-    none). undesired_count: (N,) contacts. terminated: (N,) bool (not time-outs).
+    about its centre of mass. command: (N, 3) (vx, vy, yaw rate). joint_pos: (N, J) rad; joint_vel: (N, J)
+    rad/s; joint_range: (J, 2) rad, the model's [low, high]; joint_pos_stand: (J,) rad. torques: (N, J) N m.
+    action, prev_action: (N, J). feet_contact, touchdown: (N, 2) bool. air_time: (N, 2) s at touchdown.
+    feet_vel_w: (N, 2, 3) m/s. feet_force: (N, 2, 3) N, net terrain contact force per foot.
+    foot_height: (N, 2) m of the sole sites above the terrain under them. swing_peak: (N, 2) m, the highest
+    ``foot_height`` of the swing that ends at this step's touchdown (0 elsewhere). self_contact_force: (N,)
+    N, the strongest robot-robot contact (0: none). undesired_count: (N,) contacts. terminated: (N,) bool
+    (not time-outs).
     """
 
     lin_vel_b: Tensor
@@ -54,6 +55,7 @@ class RewardInputs:
     angular_momentum: Tensor
     command: Tensor
     joint_pos: Tensor
+    joint_vel: Tensor
     joint_range: Tensor
     joint_pos_stand: Tensor
     torques: Tensor
@@ -335,6 +337,21 @@ class JointLimits(RewardTerm):
 
 
 @dataclass
+class JointVelLimits(RewardTerm):
+    """legged_gym ``dof_vel_limits``: sum_j clip(|dq_j| - limit * soft_limit_factor, 0, 1) (rad/s; the clip
+    at 1 rad/s per joint is legged_gym's). ``limit`` is the G1 bridge's damping bound (``SafetyConfig``
+    ``max_joint_vel``, Unitree's ``joint_vel_out_of_limit`` default), not the motors' speed. Off in every
+    preset; ``--env joint_vel_limits=-1`` turns it on."""
+
+    weight: float = 0.0
+    limit: float = 10.0
+    soft_limit_factor: float = 1.0
+
+    def __call__(self, x):
+        return (x.joint_vel.abs() - self.limit * self.soft_limit_factor).clamp(0.0, 1.0).sum(-1)
+
+
+@dataclass
 class ActionRate(RewardTerm):
     """legged_gym / mjlab ``action_rate_l2``: |a_t - a_t-1|^2."""
 
@@ -424,6 +441,7 @@ class RewardConfig:
     body_ang_vel: BodyAngVel = field(default_factory=BodyAngVel)
     angular_momentum: AngularMomentum = field(default_factory=AngularMomentum)
     joint_limits: JointLimits = field(default_factory=JointLimits)
+    joint_vel_limits: JointVelLimits = field(default_factory=JointVelLimits)
     torques: Torques = field(default_factory=Torques)
     action_rate: ActionRate = field(default_factory=ActionRate)
     feet_air_time: FeetAirTime = field(default_factory=FeetAirTime)
