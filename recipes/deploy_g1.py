@@ -8,10 +8,10 @@ On the robot: zero torque first; Enter (or start on the remote) ramps to the sta
 again (or A) hands over to the policy. Ctrl-C (or select) is an e-stop: damping, for good; a second Ctrl-C
 exits. The policy's velocity command is --command (default zero: stand), or with --sticks the remote's sticks
 as in unitree_rl_gym's deploy_real.py (left stick forward: vx up to --max-vx; right stick sideways: yaw rate
-up to --max-yaw-rate; vx only forward, vy 0, as the paper trains); a command beyond the range the policy
-was trained on (its sidecar's env config) is refused. The map comes from the glad/height_map
-topic (the simulated G1 publishes the ground truth); without a fresh map the bridge does not run the policy
-(damping). See the README's "On a real G1".
+up to --max-yaw-rate; vx only forward, vy 0, as the paper trains); a command beyond the range the policy was
+trained on (its sidecar's env config) is refused. The map comes from the glad/height_map topic (the simulated
+G1 publishes the ground truth); without a fresh map the bridge does not run the policy (damping). See the
+README's "On a real G1".
 """
 
 from __future__ import annotations
