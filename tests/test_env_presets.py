@@ -60,11 +60,17 @@ def _without_off_terms_parameters(flat: dict) -> dict:
     return {k: v for k, v in flat.items() if k.rsplit(".", 1)[0] not in off or k.endswith(".weight")}
 
 
+#: Reward terms added after the snapshot, each off in every preset (so they change no number).
+ADDED_TERMS = ("joint_vel_limits",)
+
+
 @pytest.mark.parametrize("key", sorted(json.loads(SNAPSHOT.read_text())))
 def test_each_preset_resolves_to_the_config_it_gave_as_a_dict(key):
     preset, stage = key.split("/stage")
     now = json.loads(json.dumps(_flat(make_config(int(stage), preset))))  # tuples as JSON lists
     then = _as_today(json.loads(SNAPSHOT.read_text())[key])
+    assert all(now[f"rewards.{term}.weight"] == 0.0 for term in ADDED_TERMS)
+    now = {k: v for k, v in now.items() if not k.startswith(tuple(f"rewards.{t}." for t in ADDED_TERMS))}
     assert set(now) == set(then)
     assert _without_off_terms_parameters(now) == _without_off_terms_parameters(then)
 
