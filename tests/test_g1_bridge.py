@@ -215,13 +215,21 @@ def test_estop_by_signal_ends_in_damping_and_stays(sim, bridge_factory):
     _assert_damped(bridge, sim, bridge.estop_s)
 
 
-def test_estop_by_the_remotes_select_ends_in_damping_and_stays(sim, bridge_factory):
-    bridge = _in_policy(bridge_factory, sim)
-    sim.remote(BUTTONS["select"])
+@pytest.mark.parametrize(
+    ("remote", "reason", "since"),
+    [
+        ({"buttons": BUTTONS["select"]}, "select on the remote", "estop_s"),  # the e-stop key
+        ({"ly": float("nan")}, "remote stick ly is not finite (nan)", "fault_s"),  # a faulty stick reading
+    ],
+    ids=["select", "nan_stick"],
+)
+def test_the_remote_ends_in_damping_and_it_stays(sim, bridge_factory, remote, reason, since):
+    bridge = _in_policy(bridge_factory, sim, sticks=StickCommand())
+    sim.remote(**remote)
     try:
         assert bridge.wait_for_phase("damping", 1.0)
-        assert bridge.controller.reason == "select on the remote"
-        _assert_damped(bridge, sim, bridge.estop_s)
+        assert bridge.controller.reason == reason
+        _assert_damped(bridge, sim, getattr(bridge, since))
     finally:
         sim.remote(0)
 
@@ -243,17 +251,6 @@ def test_the_remotes_sticks_give_the_policy_its_command(sim, bridge_factory):
         sim.remote(0)
     assert _wait_for(lambda: np.array_equal(bridge.controller.command, [0.0, 0.0, 0.0]))
     assert bridge.phase == "zero_torque"
-
-
-def test_a_nan_stick_ends_in_damping(sim, bridge_factory):
-    bridge = _in_policy(bridge_factory, sim, sticks=StickCommand())
-    sim.remote(0, ly=float("nan"))
-    try:
-        assert bridge.wait_for_phase("damping", 1.0)
-        assert bridge.controller.reason == "remote stick ly is not finite (nan)"
-        _assert_damped(bridge, sim, bridge.fault_s)
-    finally:
-        sim.remote(0)
 
 
 def test_crc_is_checked_on_both_sides(sim, node, bridge_factory):

@@ -172,7 +172,7 @@ def config_from_args(args: argparse.Namespace) -> tuple[TrainConfig, bool]:
     stage = given.pop("stage", cfg.stage)
     try:
         cfg.env = make_config(stage, preset or cfg.env.preset, **env_flags, **env_given)
-    except (ValueError, TypeError) as err:
+    except ValueError as err:
         raise ValueError(f"--env: {err}") from None
     for k, v in given.items():
         setattr(cfg, k, v)
