@@ -10,7 +10,8 @@ repository.
 - ``<name>.pt``: the checkpoint, optimiser included (refused over 8 MB);
 - ``<name>.json``: the chain's provenance, one entry per piece (commit, command, iterations from/to, env
   steps, wall time from the logged ``iteration_time_s``, card, date, and the last logged tracking error,
-  episode length and fall rate);
+  episode length and fall rate), and the checkpoint the chain started from (``init_from``: the
+  ``--init-from`` of its first piece, a path in the tree of that piece's commit; null from scratch);
 - ``<name>_curves.csv``: the chain's training curves, one row per iteration (a piece's rows replace any
   it repeats);
 
@@ -89,11 +90,12 @@ def last_finite(rows: list[dict[str, float]], name: str) -> float | None:
 
 
 def plot_curves(rows: list[dict[str, float]], out: Path, title: str) -> Path:
-    """The chain's curves (tracking error, episode length, fall rate, terrain level, learning rate,
-    iteration time) against the iteration, one panel each."""
+    """The chain's curves (velocity and yaw-rate tracking errors, episode length, fall rate, terrain level,
+    learning rate, iteration time) against the iteration, one panel each."""
     from plot_training import plot_panels
 
-    panels = ("lin_vel_error", "episode_length", "fall_rate", "terrain_level", "lr", "iteration_time_s")
+    panels = ("lin_vel_error", "yaw_rate_error", "episode_length", "fall_rate", "terrain_level", "lr",
+              "iteration_time_s")
     series = {}
     for name in panels:
         pts = [(int(r["iteration"]), r[name]) for r in rows if name in r and math.isfinite(r[name])]
@@ -127,13 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     args.wip.mkdir(parents=True, exist_ok=True)
     meta_path = args.wip / f"{args.name}.json"
     meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {"name": args.name, "pieces": []}
+    cfg = state["config"]
+    if not meta["pieces"]:
+        meta["init_from"] = cfg.get("init_from")
     start = meta["pieces"][-1]["iteration_to"] if meta["pieces"] else 0
     end = int(state["iteration"])
     if end <= start:
         return error(PROG, f"{ckpt} is at iteration {end}, not past the chain's {start}")
     logged = read_logged(logs)
     rows = merge_curves(args.wip / f"{args.name}_curves.csv", logged)
-    cfg = state["config"]
     times = logged.get("iteration_time_s", {})
     meta["pieces"].append({
         "commit": git_commit(), "command": args.command, "card": args.card,

@@ -39,15 +39,20 @@ def read_scalar(run_dir: Path, name: str) -> tuple[list[int], list[float]]:
 
 def plot_panels(curves: dict[str, dict[str, tuple[list[int], list[float]]]], metrics, out: Path,
                 title: str | None = None, log_y=(), styles: dict[str, str] | None = None) -> Path:
-    """One panel per metric against the PPO iteration, one line per label: ``curves[label][metric]`` =
-    (iterations, values); metrics in ``log_y`` on a log axis; ``styles`` label -> line style."""
+    """One panel per metric against the PPO iteration, four to a row, one line per label:
+    ``curves[label][metric]`` = (iterations, values); metrics in ``log_y`` on a log axis; ``styles`` label ->
+    line style."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
-    for ax, name in zip(axes[0], metrics, strict=True):
+    cols = min(len(metrics), 4)
+    rows = -(-len(metrics) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.flat[len(metrics):]:
+        ax.set_visible(False)
+    for ax, name in zip(axes.flat, metrics):
         for label, series in curves.items():
             if name in series:
                 ax.plot(*series[name], label=label, lw=1, ls=(styles or {}).get(label, "-"))

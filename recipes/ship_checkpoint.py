@@ -9,6 +9,10 @@ Writes ``checkpoints/<name>.pt`` (loadable by ``glad_rl.training.load_policy``,
 env steps, training wall time (the run's logged ``iteration_time_s``, also as ``train_minutes``), the
 machine (``--card``, else this machine's CPU and core count), and the quality-check numbers of ``--walk``
 (a ``recipes/eval_walk.py`` ``walk.json``) and ``--stand`` (a ``recipes/eval_stand.py`` JSON) when given.
+A checkpoint trained as a chain of GPU jobs (``recipes/chain_piece.py``) takes ``--chain`` instead of
+``--run``: each chain's provenance JSON, oldest first (a chain started ``--init-from`` another's checkpoint
+follows it), goes into the sidecar under ``chains``; the wall time is the last chain's, ``total`` sums
+iterations, env steps and wall time over all of them, and the pieces' commands are the commands.
 Either file existing already is refused unless ``--force``.
 """
 
@@ -63,11 +67,34 @@ def this_machine() -> str:
     return f"{model}, {os.cpu_count()} cores"
 
 
+def read_chains(paths: list[str], iterations: int) -> list[dict]:
+    """The chains' provenance JSONs, oldest first; the last is the checkpoint's own (``iterations`` long),
+    each later one started ``--init-from`` a checkpoint. Raises ValueError naming the file that is not."""
+    chains = []
+    for i, name in enumerate(paths):
+        try:
+            chain = json.loads(Path(name).read_text())
+        except (OSError, json.JSONDecodeError) as err:
+            raise ValueError(f"--chain {name}: not a readable chain JSON ({err})") from None
+        if not isinstance(chain, dict) or not chain.get("pieces"):
+            raise ValueError(f"--chain {name}: no pieces (not a recipes/chain_piece.py JSON)")
+        if i > 0 and not chain.get("init_from"):
+            raise ValueError(f"--chain {name}: trained from scratch, so it does not follow {paths[i - 1]}")
+        chains.append(chain)
+    if chains and chains[-1]["iterations"] != iterations:
+        raise ValueError(f"--chain {paths[-1]}: ends at iteration {chains[-1]['iterations']}, the checkpoint "
+                         f"is at {iterations}")
+    return chains
+
+
 def main(argv: list[str] | None = None) -> int:
     p = OneLineErrorParser(prog=PROG, description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="training checkpoint (.pt)")
     p.add_argument("--name", required=True, help="shipped file stem, e.g. glad_s1_flat")
-    p.add_argument("--run", default=None, help="the run directory (its logs give the wall time)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--run", default=None, help="the run directory (its logs give the wall time)")
+    src.add_argument("--chain", action="append", default=[],
+                     help="a chain's provenance JSON (checkpoints/wip/<name>.json), oldest first (repeatable)")
     p.add_argument("--command", action="append", default=[], help="a command that made it (repeatable)")
     p.add_argument("--card", default=None, help="the accelerator it trained on")
     p.add_argument("--walk", default=None, help="walk.json of recipes/eval_walk.py on this checkpoint")
@@ -98,11 +125,20 @@ def main(argv: list[str] | None = None) -> int:
         return error(PROG, f"{path} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit")
     cfg = state["config"]
     iterations = int(state["iteration"])
+    try:
+        chains = read_chains(args.chain, iterations)
+    except ValueError as err:
+        path.unlink()
+        return error(PROG, str(err))
     run = Path(args.run) if args.run else None
     wall = logged_sum(run, "iteration_time_s", through=iterations) if run else None
+    commands = args.command
+    if chains:
+        wall = sum(piece["wall_time_s"] for piece in chains[-1]["pieces"])
+        commands = commands or [piece["command"] for chain in chains for piece in chain["pieces"]]
     meta = {
         "name": args.name, "file": path.name, "bytes": size, "commit": git_commit(),
-        "commands": args.command, "encoder": state["encoder"], "stage": state["stage"],
+        "commands": commands, "encoder": state["encoder"], "stage": state["stage"],
         "iterations": iterations,
         "env_steps": iterations * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
         "num_envs": cfg["num_envs"], "terrain": cfg["terrain"], "env_config": state["env_config"],
@@ -113,6 +149,11 @@ def main(argv: list[str] | None = None) -> int:
         "walk_check": json.loads(Path(args.walk).read_text()) if args.walk else None,
         "stand_check": json.loads(Path(args.stand).read_text()) if args.stand else None,
     }
+    if chains:
+        meta["chains"] = chains
+        meta["total"] = {key: sum(chain[key] for chain in chains) for key in ("iterations", "env_steps")}
+        meta["total"]["train_wall_time_s"] = round(sum(piece["wall_time_s"] for chain in chains
+                                                      for piece in chain["pieces"]), 1)
     sidecar = path.with_suffix(".json")
     sidecar.write_text(json.dumps(meta, indent=2) + "\n")
     print(f"wrote {path} ({size / 2**20:.1f} MB) and {sidecar}")

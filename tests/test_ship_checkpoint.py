@@ -85,7 +85,7 @@ def test_chain_pieces_extend_the_provenance_and_the_curves(run, tmp_path, load_s
     assert recipe.main([*args, "--piece", str(piece), "--command", "first"]) == 0
     meta = json.loads((wip / "tiny.json").read_text())
     pieces = [(p["iteration_from"], p["iteration_to"], p["command"]) for p in meta["pieces"]]
-    assert pieces == [(0, 2, "first")]
+    assert pieces == [(0, 2, "first")] and meta["init_from"] is None  # trained from scratch
     assert meta["env_steps"] == 2 * 2 * 4 and meta["pieces"][0]["wall_time_s"] > 0
     assert set(meta["pieces"][0]["last"]) == {"lin_vel_error", "episode_length", "fall_rate"}
     assert load_checkpoint(wip / "tiny.pt")["optimizer"]["state"]  # resumable: Adam's moments kept
@@ -95,3 +95,57 @@ def test_chain_pieces_extend_the_provenance_and_the_curves(run, tmp_path, load_s
     # The same checkpoint again is no progress: refused, the chain unchanged.
     assert recipe.main([*args, "--piece", str(piece), "--command", "again"]) == 2
     assert len(json.loads((wip / "tiny.json").read_text())["pieces"]) == 1
+
+
+def test_a_chain_started_with_init_from_names_its_starting_checkpoint(run, tmp_path, load_script):
+    out, ckpt = run
+    state = torch.load(ckpt, weights_only=False)
+    state["config"]["init_from"] = "checkpoints/wip/walk_flat.pt"
+    started = tmp_path / "started.pt"
+    torch.save(state, started)
+    piece = _piece(tmp_path, out, started, "p1")
+    wip = tmp_path / "wip"
+    recipe = load_script("recipes/chain_piece.py")
+    assert recipe.main(["--name", "tuned", "--card", "cpu", "--wip", str(wip), "--plot", str(tmp_path / "c.png"),
+                        "--piece", str(piece), "--command", "first"]) == 0
+    assert json.loads((wip / "tuned.json").read_text())["init_from"] == "checkpoints/wip/walk_flat.pt"
+
+
+def _chain_json(path, iterations, env_steps, pieces, init_from=None):
+    path.write_text(json.dumps({"name": path.stem, "init_from": init_from, "iterations": iterations,
+                                "env_steps": env_steps,
+                                "pieces": [{"command": c, "wall_time_s": t} for c, t in pieces]}))
+    return str(path)
+
+
+def test_a_chain_trained_checkpoint_ships_with_its_chains_and_their_totals(run, tmp_path, load_script):
+    """Wall time 4 + 6 s of its own chain; totals over both chains: 5 + 2 iterations, 100 + 16 env steps,
+    10 + 4 + 6 s."""
+    _, ckpt = run  # at iteration 2
+    first = _chain_json(tmp_path / "a.json", 5, 100, [("c1", 10.0)])
+    second = _chain_json(tmp_path / "b.json", 2, 16, [("c2", 4.0), ("c3", 6.0)], init_from="a.pt")
+    recipe = load_script("recipes/ship_checkpoint.py")
+    ship = tmp_path / "ship"
+    assert recipe.main(["--checkpoint", str(ckpt), "--name", "tuned", "--chain", first, "--chain", second,
+                        "--out", str(ship)]) == 0
+    meta = json.loads((ship / "tuned.json").read_text())
+    assert meta["commands"] == ["c1", "c2", "c3"] and meta["train_wall_time_s"] == 10.0
+    assert meta["total"] == {"iterations": 7, "env_steps": 116, "train_wall_time_s": 20.0}
+    assert [c["name"] for c in meta["chains"]] == ["a", "b"]
+
+
+@pytest.mark.parametrize("case, needle", [("wrong_end", "ends at iteration 3, the checkpoint is at 2"),
+                                          ("no_init", "trained from scratch, so it does not follow"),
+                                          ("not_json", "not a readable chain JSON")])
+def test_chains_that_do_not_lead_to_the_checkpoint_are_refused(run, tmp_path, load_script, capsys, case,
+                                                                needle):
+    _, ckpt = run
+    first = _chain_json(tmp_path / "a.json", 5, 100, [("c1", 10.0)])
+    chains = {"wrong_end": [first, _chain_json(tmp_path / "long.json", 3, 8, [("c2", 1.0)], init_from="a.pt")],
+              "no_init": [first, _chain_json(tmp_path / "fresh.json", 2, 8, [("c2", 1.0)])],
+              "not_json": [str(tmp_path / "missing.json")]}[case]
+    recipe = load_script("recipes/ship_checkpoint.py")
+    args = ["--checkpoint", str(ckpt), "--name", "x", "--out", str(tmp_path / "ship")]
+    assert recipe.main([*args, *(a for c in chains for a in ("--chain", c))]) == 2
+    assert needle in capsys.readouterr().err
+    assert not (tmp_path / "ship" / "x.pt").exists()
