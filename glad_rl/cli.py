@@ -41,6 +41,15 @@ def parse_field_value(text: str) -> tuple[str, object]:
         return name, value
 
 
+def three_numbers(text: str) -> tuple[float, float, float] | None:
+    """``"a,b,c"`` as three floats (``inf`` and ``nan`` parse), or None (for the caller's own message)."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        return None
+    return values if len(values) == 3 else None
+
+
 def error(prog: str, message: str) -> int:
     """Print ``prog: error: message`` as one line on stderr; returns 2, the exit status of bad input
     (argparse's), for a ``main`` that returns its exit status."""

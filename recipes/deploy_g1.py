@@ -9,9 +9,10 @@ again (or A) hands over to the policy. Ctrl-C (or select) is an e-stop: damping,
 exits. The policy's velocity command is --command (default zero: stand), or with --sticks the remote's sticks
 as in unitree_rl_gym's deploy_real.py (left stick forward: vx up to --max-vx; right stick sideways: yaw rate
 up to --max-yaw-rate; vx only forward, vy 0, as the paper trains); a command beyond the range the policy was
-trained on (its sidecar's env config) is refused. The map comes from the glad/height_map topic (the simulated
-G1 publishes the ground truth); without a fresh map the bridge does not run the policy (damping). See the
-README's "On a real G1".
+trained on (its sidecar's env config) is refused, and the policy's command follows the asked one at most
+--command-slew per second (from zero when the policy takes over). The map comes from the glad/height_map
+topic (the simulated G1 publishes the ground truth); without a fresh map the bridge does not run the policy
+(damping). See the README's "On a real G1".
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import threading
 import time
 from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, three_numbers
 
 PROG = "deploy_g1.py"
 SIM_DOMAIN = 1  # unitree_mujoco's simulator uses domain 1 on lo
@@ -62,13 +63,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--max-yaw-rate", type=float, default=0.5, help="--sticks: yaw rate at full deflection, rad/s"
     )
+    p.add_argument(
+        "--command-slew",
+        default="0.5,0.5,1.0",
+        help="the most the policy's command changes per second: vx and vy m/s per s, yaw rate rad/s per s, "
+        "comma-separated; inf passes a component straight through",
+    )
     args = p.parse_args(argv)
-    try:
-        fixed = [float(v) for v in args.command.split(",")]
-    except ValueError:
-        fixed = []
-    if len(fixed) != 3 or not all(map(math.isfinite, fixed)):
+    fixed = three_numbers(args.command)
+    if fixed is None or not all(map(math.isfinite, fixed)):
         p.error(f"--command must be three finite comma-separated numbers (vx,vy,yaw), got {args.command!r}")
+    slew = three_numbers(args.command_slew)
+    if slew is None or not all(rate > 0 for rate in slew):
+        p.error(f"--command-slew must be three comma-separated rates > 0 (vx,vy,yaw per s), got "
+                f"{args.command_slew!r}")
     if not Path(args.policy).is_file():
         fail(PROG, f"--policy {args.policy}: no such file")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -88,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
             state_timeout_s=args.state_timeout_s,
             map_timeout_s=args.map_timeout_s,
             max_joint_vel=args.max_joint_vel,
+            command_slew=tuple(slew),
         )
         sticks = None
         if args.sticks:

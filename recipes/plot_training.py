@@ -52,7 +52,7 @@ def plot_panels(curves: dict[str, dict[str, tuple[list[int], list[float]]]], met
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
     for ax in axes.flat[len(metrics):]:
         ax.set_visible(False)
-    for ax, name in zip(axes.flat, metrics):
+    for ax, name in zip(axes.flat[:len(metrics)], metrics, strict=True):
         for label, series in curves.items():
             if name in series:
                 ax.plot(*series[name], label=label, lw=1, ls=(styles or {}).get(label, "-"))

@@ -94,7 +94,8 @@ def main(argv: list[str] | None = None) -> int:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--run", default=None, help="the run directory (its logs give the wall time)")
     src.add_argument("--chain", action="append", default=[],
-                     help="a chain's provenance JSON (checkpoints/wip/<name>.json), oldest first (repeatable)")
+                     help="a chain's provenance JSON (checkpoints/wip/<name>.json), oldest first "
+                          "(repeatable)")
     p.add_argument("--command", action="append", default=[], help="a command that made it (repeatable)")
     p.add_argument("--card", default=None, help="the accelerator it trained on")
     p.add_argument("--walk", default=None, help="walk.json of recipes/eval_walk.py on this checkpoint")

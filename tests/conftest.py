@@ -47,6 +47,15 @@ def load_script():
 
 
 @pytest.fixture(scope="session")
+def shipped_walk_export(tmp_path_factory):
+    """``checkpoints/glad_s1_flat.pt`` exported once per session (ExportResult: .onnx + .json sidecar)."""
+    from glad_rl.deploy import export_policy
+
+    return export_policy(ROOT / "checkpoints" / "glad_s1_flat.pt",
+                         tmp_path_factory.mktemp("walk") / "glad_s1_flat.onnx")
+
+
+@pytest.fixture(scope="session")
 def shipped_stand_export(tmp_path_factory):
     """``checkpoints/g1_stand_cpu.pt`` exported once per session (ExportResult: .onnx + .json sidecar)."""
     from glad_rl.deploy import export_policy

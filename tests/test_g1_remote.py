@@ -94,6 +94,8 @@ def test_commands_beyond_the_trained_range_are_refused(vx, yaw, vy, match):
         (["--sticks", "--max-vx", "1.6"], "vx up to 1.6 .* outside the trained vx range"),
         (["--sticks", "--max-yaw-rate", "0.9"], "yaw rate 0.9 rad/s is above the trained limit"),
         (["--command", "1,nan,0"], "--command must be three finite"),
+        (["--command-slew", "0.5,0,1"], "--command-slew must be three comma-separated rates > 0"),
+        (["--command-slew", "0.5,1"], "--command-slew must be three .* got '0.5,1'"),
     ],
 )
 def test_deploy_g1_refuses_commands_the_policy_was_not_trained_on(

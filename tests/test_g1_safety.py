@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from glad_rl.deploy.g1_motors import G1_MOTORS
-from glad_rl.deploy.g1_safety import G1Controller, G1Reading, SafetyConfig
+from glad_rl.deploy.g1_safety import G1Controller, G1Reading, SafetyConfig, slew_toward
 from glad_rl.deploy.runner import RunnerStep
 
 MOTOR_JOINTS = [m.joint for m in G1_MOTORS]
@@ -38,13 +38,14 @@ class FakeRunner:
             "control": {"dt_s": DT},
         }
         self.targets = targets or (lambda state: self.stand_by_joint + 0.01)
-        self.seen, self.resets = [], 0
+        self.seen, self.commands, self.resets = [], [], 0
 
     def reset(self):
         self.resets += 1
 
     def step(self, state, command, height_map):
         self.seen.append(state)
+        self.commands.append(np.array(command))
         t = np.asarray(self.targets(state), dtype=np.float32)
         return RunnerStep(
             joint_targets=t, action=np.zeros(29, np.float32), proprio=None, height_map=height_map
@@ -312,3 +313,34 @@ def test_a_swapped_pair_in_the_motor_table_is_caught():
         dataclasses.replace(rows[9], joint=rows[3].joint),
     )
     assert _stand_mismatches(rows) == ["L_LEG_KNEE", "R_LEG_KNEE"]
+
+
+def test_slew_toward_moves_each_component_at_most_its_rate_and_stops_on_the_target():
+    """rates (0.5, 0.5, 1.0) per s over 0.02 s: steps of at most 0.01, 0.01, 0.02."""
+    np.testing.assert_allclose(slew_toward([0, 0, 0], [1.0, 0.005, -0.5], (0.5, 0.5, 1.0), 0.02),
+                               [0.01, 0.005, -0.02], atol=1e-7)
+    np.testing.assert_allclose(slew_toward([0.995, 0.2, 0.0], [1.0, 0.0, 0.3], (0.5, 0.5, np.inf), 0.02),
+                               [1.0, 0.19, 0.3], atol=1e-7)
+
+
+def test_the_policy_command_ramps_from_zero_to_the_operators_at_the_slew_rate():
+    """1.0 m/s and -0.5 rad/s asked at 0.5 m/s per s and 1 rad/s per s: 0.01 m/s and 0.02 rad/s more each
+    period; vx there after 100 periods (2 s), yaw after 25; a new ask slews from where it is."""
+    runner = FakeRunner()
+    ctrl = G1Controller(runner, SafetyConfig(ramp_s=5 * DT), command=(1.0, 0.0, -0.5), auto_advance=True)
+    k = to_policy(ctrl)
+    for i in range(k, k + 120):
+        step(ctrl, i)
+    got = np.array(runner.commands)
+    np.testing.assert_allclose(got[:3], [[0.01, 0, -0.02], [0.02, 0, -0.04], [0.03, 0, -0.06]], atol=1e-6)
+    np.testing.assert_allclose(got[99], [1.0, 0.0, -0.5], atol=1e-6)
+    np.testing.assert_allclose(got[24, 2], -0.5, atol=1e-6)
+    ctrl.command = np.array([0.0, 0.0, 0.0], np.float32)
+    step(ctrl, k + 120)
+    np.testing.assert_allclose(runner.commands[-1], [0.99, 0.0, -0.48], atol=1e-6)
+
+
+@pytest.mark.parametrize("slew", [(0.5, 0.0, 1.0), (0.5, 1.0), (-1.0, 1.0, 1.0)])
+def test_safety_config_refuses_a_slew_that_is_not_three_positive_rates(slew):
+    with pytest.raises(ValueError, match="command_slew must be three rates > 0"):
+        SafetyConfig(command_slew=slew)

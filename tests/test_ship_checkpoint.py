@@ -106,8 +106,8 @@ def test_a_chain_started_with_init_from_names_its_starting_checkpoint(run, tmp_p
     piece = _piece(tmp_path, out, started, "p1")
     wip = tmp_path / "wip"
     recipe = load_script("recipes/chain_piece.py")
-    assert recipe.main(["--name", "tuned", "--card", "cpu", "--wip", str(wip), "--plot", str(tmp_path / "c.png"),
-                        "--piece", str(piece), "--command", "first"]) == 0
+    assert recipe.main(["--name", "tuned", "--card", "cpu", "--wip", str(wip),
+                        "--plot", str(tmp_path / "c.png"), "--piece", str(piece), "--command", "first"]) == 0
     assert json.loads((wip / "tuned.json").read_text())["init_from"] == "checkpoints/wip/walk_flat.pt"
 
 
@@ -141,7 +141,8 @@ def test_chains_that_do_not_lead_to_the_checkpoint_are_refused(run, tmp_path, lo
                                                                 needle):
     _, ckpt = run
     first = _chain_json(tmp_path / "a.json", 5, 100, [("c1", 10.0)])
-    chains = {"wrong_end": [first, _chain_json(tmp_path / "long.json", 3, 8, [("c2", 1.0)], init_from="a.pt")],
+    longer = _chain_json(tmp_path / "long.json", 3, 8, [("c2", 1.0)], init_from="a.pt")
+    chains = {"wrong_end": [first, longer],
               "no_init": [first, _chain_json(tmp_path / "fresh.json", 2, 8, [("c2", 1.0)])],
               "not_json": [str(tmp_path / "missing.json")]}[case]
     recipe = load_script("recipes/ship_checkpoint.py")

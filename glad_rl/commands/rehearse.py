@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, one_line_errors
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, fail, one_line_errors, three_numbers
 
 PROG = "glad-rehearse"
 RECIPE = "recipes/rehearse_policy.py"
@@ -30,13 +30,18 @@ def parse_args(argv: list[str] | None = None, prog: str = PROG) -> argparse.Name
     p.add_argument("--policy", required=True, help="exported ONNX policy (its .json sidecar beside it)")
     p.add_argument("--command", default="0,0,0", help="vx m/s, vy m/s, yaw rate rad/s, comma-separated")
     p.add_argument("--seconds", type=float, default=5.0, help="rehearsal length (stops early at a fall)")
+    p.add_argument("--command-slew", default=None,
+                   help="the command from zero at most this much per second, as the G1 bridge applies it "
+                        "(vx and vy m/s per s, yaw rate rad/s per s, comma-separated; the bridge's default "
+                        "is 0.5,0.5,1.0) (default: the whole command from the first period)")
     args = p.parse_args(argv)
-    try:
-        args.command = tuple(float(v) for v in args.command.split(","))
-    except ValueError:
-        p.error(f"--command must be three comma-separated numbers, got {args.command!r}")
-    if len(args.command) != 3:
-        p.error(f"--command must be three comma-separated numbers (vx, vy, yaw rate), got {args.command}")
+    text, args.command = args.command, three_numbers(args.command)
+    if args.command is None:
+        p.error(f"--command must be three comma-separated numbers (vx, vy, yaw rate), got {text!r}")
+    if args.command_slew is not None:
+        text, args.command_slew = args.command_slew, three_numbers(args.command_slew)
+        if args.command_slew is None or not all(rate > 0 for rate in args.command_slew):
+            p.error(f"--command-slew must be three comma-separated rates > 0, got {text!r}")
     if not args.seconds > 0:
         p.error(f"--seconds must be > 0, got {args.seconds}")
     return args
@@ -46,13 +51,23 @@ def main(argv: list[str] | None = None, prog: str = PROG) -> int:
     args = parse_args(argv, prog)
     if not Path(args.policy).is_file():
         fail(prog, f"--policy {args.policy}: no such file")
+    import numpy as np
+
     from glad_rl.deploy import rehearse
+    from glad_rl.deploy.g1_safety import SafetyConfig
 
     with one_line_errors(prog):
-        result = rehearse(args.policy, command=args.command, seconds=args.seconds)
+        result = rehearse(args.policy, command=args.command, seconds=args.seconds,
+                          command_slew=args.command_slew)
     how = f"fell after {result.time_s:.2f} s" if result.fell else f"stayed up for {result.time_s:.1f} s"
+    bound = SafetyConfig().max_joint_vel
+    step, joint = np.unravel_index(np.argmax(result.joint_speed), result.joint_speed.shape)
+    fast = int((result.joint_speed > bound).any(-1).sum())
     print(f"{args.policy} on plain MuJoCo at command {args.command}: {how}, pelvis moved "
-          f"{result.distance_x:+.3f} m along x and {result.lateral_y:+.3f} m along y")
+          f"{result.distance_x:+.3f} m along x and {result.lateral_y:+.3f} m along y; fastest joint "
+          f"{result.joint_speed[step, joint]:.2f} rad/s ({result.joint_names[joint]} at "
+          f"{(step + 1) * result.dt:.2f} s), {fast} of {len(result.joint_speed)} periods above the G1 "
+          f"bridge's {bound:g} rad/s")
     return 1 if result.fell else 0
 
 

@@ -8,7 +8,9 @@ Phases (each command is for the 29 motors in Unitree's order, :data:`~glad_rl.de
 - ``ramp``: from the measured pose to the policy's stand pose in ``ramp_s`` (2 s as ``move_to_default_pos``),
   linear, at the sidecar's PD gains.
 - ``stand``: holds the stand pose until the operator hands over (``default_pos_state``).
-- ``policy``: :class:`~glad_rl.deploy.PolicyRunner` with the map; targets clamped to the joint limits.
+- ``policy``: :class:`~glad_rl.deploy.PolicyRunner` with the map; targets clamped to the joint limits. The
+  policy's command starts at zero and follows the operator's at most ``command_slew`` per second
+  (:func:`slew_toward`).
 - ``damping``: kp = 0, kd = ``damping_kd`` (8, ``create_damping_cmd``), q = dq = tau = 0. Latched: entered on
   an e-stop, a ``LowState_`` older than ``state_timeout_s``, a map older than ``map_timeout_s`` (in
   ``policy``), a reading that is NaN or out of range, a policy output that is not finite, or any error in
@@ -27,6 +29,12 @@ not trip it, and damping drops a free-standing robot, so tighter is not safer. U
 tighter bound: unitree_rl_gym's ``deploy_real.py`` none, unitree_rl_lab's FSM goes to Passive on
 ``lowstate->isTimeout()`` (``dds_wrapper`` ``SubscriptionBase``: 1000 ms), a lost link, not a late state.
 The map bound (200 ms) allows one missed frame of a 10 Hz LiDAR map.
+
+The command slew (0.5 m/s per s forward and sideways, 1 rad/s per s in yaw) is set from the shipped walking
+policy, not from Unitree (its examples pass the sticks straight through): a step from standing to 1.0 m/s
+swings an ankle past the 10 rad/s bound in the first second, which would damp the robot mid-stride; at
+0.5 m/s per s no trained command (up to 1.5 m/s, yaw rate 0.5 rad/s) passes 9.8 rad/s on plain MuJoCo
+(docs/RESULTS.md, "The walking policy through the bridge").
 """
 
 from __future__ import annotations
@@ -40,14 +48,17 @@ import numpy as np
 from glad_rl.deploy.g1_motors import G1_MOTORS, MODE_PR, MotorSpec, motor_indices
 from glad_rl.deploy.runner import PolicyRunner, RobotState
 
-__all__ = ["SafetyConfig", "G1Reading", "MotorCommand", "G1Controller", "PHASES", "check_reading"]
+__all__ = ["SafetyConfig", "G1Reading", "MotorCommand", "G1Controller", "PHASES", "check_reading",
+           "slew_toward"]
 
 PHASES = ("wait", "zero_torque", "ramp", "stand", "policy", "damping")
 
 
 @dataclass(frozen=True)
 class SafetyConfig:
-    """Bounds of the bridge (s, rad, rad/s, C) and its damping gain (N m s/rad)."""
+    """Bounds of the bridge (s, rad, rad/s, C), its damping gain (N m s/rad) and the command's slew limit
+    ``command_slew`` (vx m/s per s, vy m/s per s, yaw rate rad/s per s; ``inf`` passes a component
+    straight through)."""
 
     ramp_s: float = 2.0
     state_timeout_s: float = 0.04
@@ -59,11 +70,15 @@ class SafetyConfig:
     max_winding_temp: float = 120.0
     max_casing_temp: float = 85.0
     joint_margin_rad: float = 0.1
+    command_slew: tuple[float, float, float] = (0.5, 0.5, 1.0)
 
     def __post_init__(self):
         for name in ("ramp_s", "state_timeout_s", "map_timeout_s", "max_joint_vel"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        slew = tuple(self.command_slew)
+        if len(slew) != 3 or not all(rate > 0 for rate in slew):
+            raise ValueError(f"command_slew must be three rates > 0 (vx, vy, yaw rate per s), got {slew}")
         if not self.damping_kd >= 0:
             raise ValueError(f"damping_kd must be >= 0, got {self.damping_kd}")
 
@@ -100,6 +115,14 @@ class MotorCommand:
     tau: np.ndarray
     phase: str
     reason: str = ""
+
+
+def slew_toward(current: np.ndarray, target: np.ndarray, rates, dt: float) -> np.ndarray:
+    """``current`` (3,) moved toward ``target`` (3,) by at most ``rates`` (3,) per s times ``dt`` s, each
+    component on its own; float32."""
+    step = np.asarray(rates, dtype=np.float64) * dt
+    current = np.asarray(current, dtype=np.float64)
+    return (current + np.clip(np.asarray(target, dtype=np.float64) - current, -step, step)).astype(np.float32)
 
 
 def check_reading(r: G1Reading, cfg: SafetyConfig, motors: Sequence[MotorSpec] = G1_MOTORS) -> str | None:
@@ -143,7 +166,9 @@ class G1Controller:
     Args:
         runner: the exported policy (its sidecar gives joint order, stand pose, PD gains).
         config: the safety bounds.
-        command: (vx m/s, vy m/s, yaw rate rad/s) for the policy.
+        command: (vx m/s, vy m/s, yaw rate rad/s) the operator asks for; the policy gets
+            ``applied_command``, which starts at zero in the policy phase and follows it at
+            ``config.command_slew``.
         auto_advance: start the ramp and hand over to the policy without an operator (tests, simulation).
         motors: the motor table (Unitree's by default).
     """
@@ -158,6 +183,7 @@ class G1Controller:
     ):
         self.runner, self.cfg, self.motors = runner, config, tuple(motors)
         self.command = np.asarray(command, dtype=np.float32)
+        self.applied_command = np.zeros(3, np.float32)
         self.auto_advance = auto_advance
         self.joint_to_motor = motor_indices(runner.meta["joint_names"], self.motors)
         n = len(self.motors)
@@ -248,6 +274,7 @@ class G1Controller:
                 return self._command(self.stand, self.kp, self.kd)
             self.phase = "policy"
             self.runner.reset()
+            self.applied_command = np.zeros(3, np.float32)
         return self._policy(now, reading, height_map, map_stamp)
 
     def _policy(self, now, reading, height_map, map_stamp) -> MotorCommand | None:
@@ -271,7 +298,8 @@ class G1Controller:
             joint_pos=reading.q[j],
             joint_vel=reading.dq[j],
         )
-        out = self.runner.step(state, self.command, height_map)
+        self.applied_command = slew_toward(self.applied_command, self.command, self.cfg.command_slew, self.dt)
+        out = self.runner.step(state, self.applied_command, height_map)
         self.last_state = state
         if not (np.isfinite(out.joint_targets).all() and np.isfinite(out.action).all()):
             self._damp("policy output is not finite")

@@ -21,6 +21,7 @@ import mujoco
 import numpy as np
 import torch
 
+from glad_rl.deploy.g1_safety import slew_toward
 from glad_rl.deploy.runner import PolicyRunner, RobotState
 from glad_rl.envs.config import MapConfig, TerminationConfig, env_config_from_dict
 from glad_rl.envs.elevation_map import ElevationMap
@@ -37,7 +38,9 @@ PERCEPTION = ("truth", "lidar")
 class RehearsalResult:
     """``distance_x`` m along +x, ``lateral_y`` m, ``fell`` (pelvis below ``min_height`` or tilted past
     ``max_tilt``) after ``time_s`` s; ``base_xy`` (steps + 1, 2) the pelvis path; ``hole_fraction``
-    (steps,) the share of the policy's map cells that were holes before filling, each step."""
+    (steps,) the share of the policy's map cells that were holes before filling, each step;
+    ``joint_speed`` (steps, joints) |dq| rad/s at the end of each period, joints in ``joint_names`` order
+    (the sidecar's); ``dt`` s the control period."""
 
     distance_x: float
     lateral_y: float
@@ -45,6 +48,9 @@ class RehearsalResult:
     time_s: float
     base_xy: np.ndarray
     hole_fraction: np.ndarray
+    joint_speed: np.ndarray
+    joint_names: tuple[str, ...]
+    dt: float
 
 
 def flat_ground_map(grid_xy: np.ndarray, base_z: float) -> np.ndarray:
@@ -78,7 +84,8 @@ def _truth_map(truth: ElevationMap, data: mujoco.MjData) -> np.ndarray:
 
 def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: float = 5.0,
              min_height: float | None = None, max_tilt: float | None = None, terrain=None,
-             spawn_xy=(0.0, 0.0), perception: str = "truth", lidar: dict | None = None) -> RehearsalResult:
+             spawn_xy=(0.0, 0.0), perception: str = "truth", lidar: dict | None = None,
+             command_slew=None) -> RehearsalResult:
     """Run the exported policy at ``onnx_path`` for ``seconds`` under ``command`` (vx m/s, vy m/s, yaw
     rate rad/s) on ``terrain`` (None: flat ground; a ``HeightGrid``), spawned at world ``spawn_xy`` (m) on
     the ground there; stops early when the robot falls: pelvis below ``min_height`` m (above the terrain
@@ -88,7 +95,11 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
 
     ``perception`` (:data:`PERCEPTION`): ``"truth"``, or ``"lidar"``, set up by ``lidar``, keyword
     arguments of :class:`~glad_rl.deploy.lidar.perception.SimulatedLidar` (``odometry``: ``"given"``, the
-    true pose, or ``"kiss"``; ``mixed_pixels``; ``noise``; ``seed``; ``spec``; ``mapping``)."""
+    true pose, or ``"kiss"``; ``mixed_pixels``; ``noise``; ``seed``; ``spec``; ``mapping``).
+
+    ``command_slew`` (vx, vy m/s per s, yaw rate rad/s per s): the policy's command starts at zero and
+    follows ``command`` at these rates, as the G1 bridge applies it (``SafetyConfig.command_slew``); None:
+    ``command`` from the first period."""
     if perception not in PERCEPTION:
         raise ValueError(f"unknown perception {perception!r}; choose one of {PERCEPTION}")
     runner = PolicyRunner(onnx_path)
@@ -116,8 +127,10 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
         truth = ElevationMap(map_cfg, terrain, torch.device("cpu"))
     steps = int(round(seconds / control["dt_s"]))
     path = [data.qpos[:2].copy()]
-    holes = []
+    holes, speeds = [], []
     fell = False
+    target = np.asarray(command, dtype=np.float32)
+    applied = target if command_slew is None else np.zeros(3, np.float32)
     for k in range(steps):
         state = RobotState(base_quat_wxyz=data.qpos[3:7], base_ang_vel_b=data.qvel[3:6],
                            joint_pos=data.qpos[7:], joint_vel=data.qvel[6:])
@@ -128,10 +141,13 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
         else:
             height_map = _truth_map(truth, data)
         holes.append(float(np.mean(~np.isfinite(height_map[..., 2]))))
-        out = runner.step(state, command, height_map)
+        if command_slew is not None:
+            applied = slew_toward(applied, target, command_slew, control["dt_s"])
+        out = runner.step(state, applied, height_map)
         data.ctrl[:] = out.joint_targets
         mujoco.mj_step(model, data, nstep=int(control["decimation"]))
         path.append(data.qpos[:2].copy())
+        speeds.append(np.abs(data.qvel[6:]))
         w, x, y, _ = data.qpos[3:7]
         up = 1.0 - 2.0 * (x * x + y * y)  # z of the pelvis' z axis in the world
         if data.qpos[2] - _ground(terrain, data.qpos[:2]) < min_height or up < math.cos(max_tilt):
@@ -139,4 +155,5 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
             break
     xy = np.array(path)
     return RehearsalResult(float(xy[-1, 0] - xy[0, 0]), float(xy[-1, 1] - xy[0, 1]), fell,
-                           (len(path) - 1) * control["dt_s"], xy, np.array(holes))
+                           (len(path) - 1) * control["dt_s"], xy, np.array(holes), np.array(speeds),
+                           tuple(runner.meta["joint_names"]), float(control["dt_s"]))
