@@ -57,24 +57,27 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def load_module(args):
-    """(policy module, probe, label) from the checkpoint or a fresh encoder."""
+    """(policy module, probe, label, env config) from the checkpoint (the env config it was trained in, at
+    ``--stage``) or a fresh encoder (None: the default env)."""
     from glad_rl.eval.attention_probe import AttentionProbe
 
     if args.checkpoint:
+        from glad_rl.envs.config import with_stage
         from glad_rl.training.checkpoint import load_checkpoint
-        from glad_rl.training.trained_policy import load_policy
+        from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
 
-        label = load_checkpoint(args.checkpoint)["encoder"]
+        state = load_checkpoint(args.checkpoint)
+        label, env_cfg = state["encoder"], with_stage(checkpoint_env_config(state), args.stage)
         module = load_policy(args.checkpoint, device=args.device)
     else:
         from glad_rl.training.build import g1_actor_critic
 
         module, _ = g1_actor_critic(args.encoder, seed=args.seed, device=args.device)
-        label = f"{args.encoder} (untrained)"
+        label, env_cfg = f"{args.encoder} (untrained)", None
     probe = AttentionProbe(module)
     if args.k is not None:
         probe.encoder.k = args.k
-    return module.eval(), probe, label
+    return module.eval(), probe, label, env_cfg
 
 
 def main(argv=None) -> str:
@@ -82,7 +85,7 @@ def main(argv=None) -> str:
     if args.backend == "warp":
         quiet_warp(args.device)
     try:
-        module, probe, label = load_module(args)
+        module, probe, label, env_cfg = load_module(args)
     except (FileNotFoundError, ValueError) as err:  # a missing or foreign checkpoint, a bad --k or --encoder
         fail(PROG, str(err))
     import torch
@@ -93,7 +96,8 @@ def main(argv=None) -> str:
 
     panels = []
     for terrain in args.terrains:
-        common = dict(backend=args.backend, stage=args.stage, device=args.device, seed=args.seed)
+        common = dict(backend=args.backend, device=args.device, seed=args.seed,
+                      **({"stage": args.stage} if env_cfg is None else {"config": env_cfg}))
         if terrain == "layout":
             types = tuple(STAGE_TYPES[args.stage])
             env = make_env(num_envs=len(types), terrain=None, layout_types=types, **common)

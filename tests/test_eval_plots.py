@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -66,6 +68,27 @@ def test_plot_attention_recipe_smoke(tmp_path):
     for not_a_file in (str(tmp_path / "attention"), str(tmp_path)):  # no picture suffix / a directory
         with pytest.raises(SystemExit):
             recipe.parse_args(["--encoder", "glad", "--out", not_a_file])
+
+
+def test_plot_attention_runs_a_checkpoint_in_the_env_it_was_trained_in(tmp_path, monkeypatch):
+    """The shipped walker (the walk preset) is pictured in the walk preset's env, at --stage."""
+    import glad_rl.envs as envs
+    import recipes.plot_attention as recipe
+
+    seen = []
+    make_env = envs.make_env
+
+    def spy(**kwargs):
+        seen.append(kwargs.get("config"))
+        return make_env(**kwargs)
+
+    monkeypatch.setattr(envs, "make_env", spy)
+    out = tmp_path / "walker.png"
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "glad_s1_flat.pt"
+    recipe.main(["--checkpoint", str(shipped), "--terrains", "flat", "--steps", "2",
+                 "--stage", "2", "--out", str(out)])
+    assert out.is_file() and len(seen) == 1
+    assert seen[0].preset == "walk" and seen[0].stage == 2
 
 
 @pytest.mark.parametrize("suffix", [".gif", ".mp4"])
