@@ -65,18 +65,21 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--command-slew",
-        default="0.5,0.5,1.0",
+        default=None,
         help="the most the policy's command changes per second: vx and vy m/s per s, yaw rate rad/s per s, "
-        "comma-separated; inf passes a component straight through",
+        "comma-separated; inf passes a component straight through (default: SafetyConfig's, 0.5,0.5,1.0)",
     )
     args = p.parse_args(argv)
     fixed = three_numbers(args.command)
     if fixed is None or not all(map(math.isfinite, fixed)):
         p.error(f"--command must be three finite comma-separated numbers (vx,vy,yaw), got {args.command!r}")
-    slew = three_numbers(args.command_slew)
-    if slew is None or not all(rate > 0 for rate in slew):
-        p.error(f"--command-slew must be three comma-separated rates > 0 (vx,vy,yaw per s), got "
-                f"{args.command_slew!r}")
+    slew = {}
+    if args.command_slew is not None:
+        rates = three_numbers(args.command_slew)
+        if rates is None or not all(rate > 0 for rate in rates):
+            p.error(f"--command-slew must be three comma-separated rates > 0 (vx,vy,yaw per s), got "
+                    f"{args.command_slew!r}")
+        slew = {"command_slew": rates}
     if not Path(args.policy).is_file():
         fail(PROG, f"--policy {args.policy}: no such file")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
@@ -96,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
             state_timeout_s=args.state_timeout_s,
             map_timeout_s=args.map_timeout_s,
             max_joint_vel=args.max_joint_vel,
-            command_slew=tuple(slew),
+            **slew,
         )
         sticks = None
         if args.sticks:

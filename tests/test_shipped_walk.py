@@ -68,3 +68,33 @@ def test_the_rehearse_command_names_the_fastest_joint(shipped_walk_export, load_
         rehearse_command(["--policy", str(shipped_walk_export.onnx_path), "--command-slew", "0,1,1"])
     assert exit_info.value.code == 2
     assert "--command-slew must be three comma-separated rates > 0, got '0,1,1'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("slew", [(0.5, 0.0, 1.0), (0.5, 1.0)])
+def test_rehearse_refuses_a_slew_that_is_not_three_positive_rates(shipped_walk_export, slew):
+    with pytest.raises(ValueError, match="command_slew must be three rates > 0"):
+        rehearse(shipped_walk_export.onnx_path, seconds=0.1, command_slew=slew)
+
+
+@pytest.mark.parametrize("slewed", [True, False])
+def test_the_bridge_law_walks_the_shipped_walker_only_with_its_command_slew(shipped_walk_export, slewed):
+    """The bridge's control law against the simulated G1 in lock step (no DDS, no clock: deterministic) at
+    1.0 m/s: with the default slew it walks 8 s under Unitree's 10 rad/s bound (its peak is 9.1); with the
+    command at once an ankle passes the bound and the robot is damped."""
+    import math
+
+    from glad_rl.deploy import PolicyRunner
+    from glad_rl.deploy.g1_safety import G1Controller, SafetyConfig
+    from glad_rl.deploy.g1_sim import SimulatedG1, lockstep
+
+    config = SafetyConfig() if slewed else SafetyConfig(command_slew=(math.inf,) * 3)
+    controller = G1Controller(PolicyRunner(shipped_walk_export.onnx_path), config, command=(1.0, 0.0, 0.0),
+                              auto_advance=True)
+    sim = SimulatedG1()
+    steps = lockstep(controller, sim, seconds=config.ramp_s + 8.0)
+    if slewed:
+        assert controller.phase == "policy", controller.reason
+        assert max(s.max_joint_speed for s in steps if s.phase == "policy") < config.max_joint_vel
+        assert sim.data.qpos[0] - sim.spawn_qpos[0] > 5.0  # 2 s of ramp to 1.0 m/s, then 6 s at it
+    else:
+        assert controller.phase == "damping" and "joint speed" in controller.reason

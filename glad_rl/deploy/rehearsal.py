@@ -102,6 +102,8 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
     ``command`` from the first period."""
     if perception not in PERCEPTION:
         raise ValueError(f"unknown perception {perception!r}; choose one of {PERCEPTION}")
+    if command_slew is not None and (len(command_slew) != 3 or not all(rate > 0 for rate in command_slew)):
+        raise ValueError(f"command_slew must be three rates > 0 (vx, vy, yaw rate per s), got {command_slew}")
     runner = PolicyRunner(onnx_path)
     saved = runner.meta.get("env_config")
     env_cfg = None if saved is None else env_config_from_dict(saved)
