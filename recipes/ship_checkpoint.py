@@ -116,21 +116,23 @@ def main(argv: list[str] | None = None) -> int:
         state = load_checkpoint(args.checkpoint)
     except (ValueError, FileNotFoundError) as err:
         return error(PROG, str(err))
-    opt = state["optimizer"]
-    state["optimizer"] = {"state": {}, "param_groups": opt["param_groups"]}  # Adam moments dropped
-    path = save_checkpoint({k: v for k, v in state.items() if k not in ("format", "version")},
-                           out / f"{args.name}.pt")
-    size = path.stat().st_size
-    if size > MAX_BYTES:
-        path.unlink()
-        return error(PROG, f"{path} is {size / 2**20:.1f} MB, over the {MAX_BYTES / 2**20:.0f} MB limit")
     cfg = state["config"]
     iterations = int(state["iteration"])
     try:
         chains = read_chains(args.chain, iterations)
     except ValueError as err:
-        path.unlink()
         return error(PROG, str(err))
+    opt = state["optimizer"]
+    state["optimizer"] = {"state": {}, "param_groups": opt["param_groups"]}  # Adam moments dropped
+    # Written beside the target and moved over it only once it fits, so a refusal leaves what was there.
+    part = save_checkpoint({k: v for k, v in state.items() if k not in ("format", "version")},
+                           out / f"{args.name}.part.pt")
+    size = part.stat().st_size
+    if size > MAX_BYTES:
+        part.unlink()
+        return error(PROG, f"{out / args.name}.pt would be {size / 2**20:.1f} MB, over the "
+                           f"{MAX_BYTES / 2**20:.0f} MB limit")
+    path = part.replace(out / f"{args.name}.pt")
     run = Path(args.run) if args.run else None
     wall = logged_sum(run, "iteration_time_s", through=iterations) if run else None
     commands = args.command

@@ -150,3 +150,15 @@ def test_chains_that_do_not_lead_to_the_checkpoint_are_refused(run, tmp_path, lo
     assert recipe.main([*args, *(a for c in chains for a in ("--chain", c))]) == 2
     assert needle in capsys.readouterr().err
     assert not (tmp_path / "ship" / "x.pt").exists()
+
+
+def test_a_refused_ship_with_force_leaves_the_shipped_files_as_they_were(run, tmp_path, load_script):
+    _, ckpt = run
+    ship = tmp_path / "ship"
+    ship.mkdir()
+    (ship / "x.pt").write_bytes(b"shipped before")
+    recipe = load_script("recipes/ship_checkpoint.py")
+    assert recipe.main(["--checkpoint", str(ckpt), "--name", "x", "--out", str(ship), "--force",
+                        "--chain", str(tmp_path / "missing.json")]) == 2
+    assert (ship / "x.pt").read_bytes() == b"shipped before"
+    assert sorted(p.name for p in ship.iterdir()) == ["x.pt"]
