@@ -49,7 +49,7 @@ from glad_rl.deploy.g1_motors import G1_MOTORS, MODE_PR, MotorSpec, motor_indice
 from glad_rl.deploy.runner import PolicyRunner, RobotState
 
 __all__ = ["SafetyConfig", "G1Reading", "MotorCommand", "G1Controller", "PHASES", "check_reading",
-           "slew_toward"]
+           "check_command_slew", "slew_toward"]
 
 PHASES = ("wait", "zero_torque", "ramp", "stand", "policy", "damping")
 
@@ -76,9 +76,7 @@ class SafetyConfig:
         for name in ("ramp_s", "state_timeout_s", "map_timeout_s", "max_joint_vel"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        slew = tuple(self.command_slew)
-        if len(slew) != 3 or not all(rate > 0 for rate in slew):
-            raise ValueError(f"command_slew must be three rates > 0 (vx, vy, yaw rate per s), got {slew}")
+        check_command_slew(self.command_slew)
         if not self.damping_kd >= 0:
             raise ValueError(f"damping_kd must be >= 0, got {self.damping_kd}")
 
@@ -115,6 +113,13 @@ class MotorCommand:
     tau: np.ndarray
     phase: str
     reason: str = ""
+
+
+def check_command_slew(rates) -> None:
+    """Raise ValueError unless ``rates`` are three rates > 0 (vx, vy m/s per s, yaw rate rad/s per s)."""
+    rates = tuple(rates)
+    if len(rates) != 3 or not all(rate > 0 for rate in rates):
+        raise ValueError(f"command_slew must be three rates > 0 (vx, vy, yaw rate per s), got {rates}")
 
 
 def slew_toward(current: np.ndarray, target: np.ndarray, rates, dt: float) -> np.ndarray:

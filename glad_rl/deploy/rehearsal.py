@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 import torch
 
-from glad_rl.deploy.g1_safety import slew_toward
+from glad_rl.deploy.g1_safety import check_command_slew, slew_toward
 from glad_rl.deploy.runner import PolicyRunner, RobotState
 from glad_rl.envs.config import MapConfig, TerminationConfig, env_config_from_dict
 from glad_rl.envs.elevation_map import ElevationMap
@@ -102,8 +102,8 @@ def rehearse(onnx_path: str | os.PathLike, command=(1.0, 0.0, 0.0), seconds: flo
     ``command`` from the first period."""
     if perception not in PERCEPTION:
         raise ValueError(f"unknown perception {perception!r}; choose one of {PERCEPTION}")
-    if command_slew is not None and (len(command_slew) != 3 or not all(rate > 0 for rate in command_slew)):
-        raise ValueError(f"command_slew must be three rates > 0 (vx, vy, yaw rate per s), got {command_slew}")
+    if command_slew is not None:
+        check_command_slew(command_slew)
     runner = PolicyRunner(onnx_path)
     saved = runner.meta.get("env_config")
     env_cfg = None if saved is None else env_config_from_dict(saved)
