@@ -72,6 +72,8 @@ def test_recipe_end_to_end_writes_tables(checkpoint, tmp_path, monkeypatch):
     # an untrained policy cannot walk 11 m in 0.6 s: no success, every robot's failure attributed
     for r in data["runs"]:
         assert r["successes"] == 0 and sum(r["failure_counts"].values()) == 2
+        assert 0.0 <= r["progress_m"] < 1.0  # spawned 1 m before the start line, 0.6 s to get anywhere
+    assert set(data["progress"]["glad (K=16)"]) == {"a"}
     assert paths["success.csv"].endswith("success.csv")
 
 
@@ -99,12 +101,14 @@ def test_success_comes_from_the_finish_line(course_env):
     # standing still for 1 s: no episode ends, yet nobody crossed the line -> 0 success, time limit
     run = run_course(_stand_policy(), env, "a", seed=3, time_limit_s=1.0)
     assert run.success.tolist() == [False, False] and run.failure_counts["time_limit"] == 2
+    assert run.progress_m.tolist() == [0.0, 0.0]  # the spawn (x = 1 m) is behind the start line (2 m)
     # move the finish line behind the spawn (x = 1 m): the same standing robots now succeed at once
     finish = env.scene.course.finish_x.copy()
     try:
         env.scene.course.finish_x[:] = 0.5
         run = run_course(_stand_policy(), env, "a", seed=3, time_limit_s=1.0)
         assert run.success.tolist() == [True, True] and sum(run.failure_counts.values()) == 0
+        assert run.progress_m.tolist() == [10.0, 10.0]  # 10.5 m past the moved start line, clipped
     finally:
         env.scene.course.finish_x[:] = finish
 

@@ -9,6 +9,7 @@ from glad_rl.eval.attention_probe import AttentionProbe
 from glad_rl.eval.courses import (
     FAILURE_CAUSES,
     EvalConfig,
+    _advance,
     _judge,
     default_time_limit,
     foothold_base_xy,
@@ -65,6 +66,21 @@ def test_judge_uses_finish_line_and_first_failure():
     assert success.tolist() == [True, False, False, False, False] and active[4]
     _judge(step([0.0, 0.0, 0.0, 0.0, 10.0]), finish, active, success, cause)
     assert success.tolist() == [True, False, False, False, True] and not active.any()
+
+
+def test_progress_is_the_farthest_point_past_the_start_line_of_the_first_attempt():
+    start = torch.tensor([2.0, 2.0, 2.0, 5.0])
+    active = torch.tensor([True, True, False, True])
+    reach = torch.zeros(4)
+
+    def step(x):
+        return TensorDict({"base_pos_w": torch.tensor([[xi, 0.0, 0.8] for xi in x])}, [4])
+
+    _advance(step([1.0, 3.5, 9.0, 20.0]), start, active, reach)
+    # behind the line: 0; 1.5 m past it; inactive (already decided): unchanged; beyond the course: 10
+    assert reach.tolist() == [0.0, 1.5, 0.0, 10.0]
+    _advance(step([2.25, 3.0, 9.0, 6.0]), start, active, reach)
+    assert reach.tolist() == [0.25, 1.5, 0.0, 10.0]  # the farthest point is kept, not the last
 
 
 def test_touchdown_metrics_gathers_local_features_per_foot():

@@ -6,7 +6,9 @@ course name). A robot *succeeds* when its base crosses its course instance's fin
 (``base_pos_w.x >= finish_x``, 10 m past the start line) during its first episode, before any fall,
 non-foot contact, termination or NaN reset, and within the time limit. The limit is ours (the paper
 does not state one): twice the time the course takes at the commanded speed, 20 s on a/b and 25 s on
-c/d. Success is judged from the finish line, never from episode length.
+c/d. Success is judged from the finish line, never from episode length. Each robot's *progress* is the
+farthest its base got past the start line (``finish_x - 10`` m) in that first attempt, clipped to the 10 m:
+how far a policy that does not finish gets.
 
 At every touchdown (``"touchdown"``, per foot) of a robot still on its first attempt the runner
 records the attention–foothold metrics of :func:`glad_rl.eval.attention_metrics` from the local MHA
@@ -152,10 +154,12 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
     n = env.batch_size[0]
     steps = math.ceil(time_limit_s / env.dt - 1e-9)
     finish_x = _finish_x(env)
+    start_x = finish_x - COURSE_LENGTH
     device = env.device
     holes_gen = torch.Generator(device=device).manual_seed(seed)
     active = torch.ones(n, dtype=torch.bool, device=device)
     success = torch.zeros_like(active)
+    reach = torch.zeros(n, device=device)
     cause = torch.full((n,), -1, dtype=torch.long, device=device)
     recorded: dict[str, list[torch.Tensor]] = {m: [] for m in METRIC_NAMES}
     probe = policy.probe if with_attention else None
@@ -172,6 +176,7 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
         if probe is not None and (td.get("touchdown").any(-1) & active).any():
             _record(recorded, probe, td, active)
         td_step, td = env.step_and_maybe_reset(td)
+        _advance(td_step.get("next"), start_x, active, reach)
         _judge(td_step.get("next"), finish_x, active, success, cause)
         if progress is not None:
             progress(1)
@@ -183,7 +188,7 @@ def run_course(policy: EvalPolicy, env: EnvBase, course: str, seed: int, time_li
     counts = {c: int((cause == i).sum()) for i, c in enumerate(FAILURE_CAUSES)}
     metrics = {m: torch.cat(v).cpu().numpy() if v else np.zeros(0) for m, v in recorded.items()}
     return CourseRun(policy.label, course, seed, success.cpu().numpy(), counts,
-                     metrics if probe is not None else {})
+                     metrics if probe is not None else {}, progress_m=reach.cpu().numpy())
 
 
 def _record(recorded: dict[str, list[torch.Tensor]], probe: AttentionProbe, td: TensorDictBase,
@@ -196,6 +201,14 @@ def _record(recorded: dict[str, list[torch.Tensor]], probe: AttentionProbe, td: 
     cell_xy = probe.encoder.cnn.cell_points(height_map)[..., :2]
     for m, v in touchdown_metrics(attention, cell_xy, td.get("touchdown"), foot_b, active).items():
         recorded[m].append(v)
+
+
+def _advance(nxt: TensorDictBase, start_x: torch.Tensor, active: torch.Tensor, reach: torch.Tensor) -> None:
+    """Raise ``reach`` (N,) m, the farthest point past ``start_x`` (N,) world m (clipped to the course), of
+    every robot still on its first attempt, to its base's x in one step's ``next`` data (before
+    :func:`_judge` decides that step)."""
+    past = (nxt.get("base_pos_w")[:, 0] - start_x).clamp(0.0, COURSE_LENGTH)
+    reach.copy_(torch.where(active, torch.maximum(reach, past), reach))
 
 
 def _judge(nxt: TensorDictBase, finish_x: torch.Tensor, active: torch.Tensor, success: torch.Tensor,

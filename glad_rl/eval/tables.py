@@ -26,6 +26,8 @@ class CourseRun:
             ``"truncated"``, ``"time_limit"``, ``"nan_reset"``); a robot counts once, by its first cause.
         metrics: attention–foothold metric name -> (n_events,) values over this run's touchdowns
             (empty when the encoder has no local attention).
+        progress_m: (n_robots,) m past the start line, clipped to the course's 10 m, of the farthest
+            point each robot's base reached in its first attempt (empty when not recorded).
     """
 
     label: str
@@ -34,11 +36,17 @@ class CourseRun:
     success: np.ndarray
     failure_counts: dict[str, int] = field(default_factory=dict)
     metrics: dict[str, np.ndarray] = field(default_factory=dict)
+    progress_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def success_rate(self) -> float:
         """Fraction of robots that succeeded, in [0, 1]."""
         return float(np.mean(self.success)) if len(self.success) else float("nan")
+
+    @property
+    def mean_progress_m(self) -> float:
+        """Mean over robots of :attr:`progress_m` (m); NaN when not recorded."""
+        return float(np.mean(self.progress_m)) if len(self.progress_m) else float("nan")
 
 
 def strict_json(obj) -> str:
@@ -63,8 +71,8 @@ def _courses(runs: list[CourseRun]) -> list[str]:
     return sorted({r.course for r in runs})
 
 
-def success_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
-    """label -> course -> (mean %, std % over seeds, number of seeds).
+def _over_seeds(runs: list[CourseRun], value) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """label -> course -> (mean, std over seeds, number of seeds) of ``value(run)``, NaNs left out.
 
     The std is the sample standard deviation over seeds (ddof=1; 0 for a single seed).
     """
@@ -72,11 +80,22 @@ def success_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, f
     for label in _labels(runs):
         out[label] = {}
         for course in _courses(runs):
-            rates = [100.0 * r.success_rate for r in runs if r.label == label and r.course == course]
-            if rates:
-                std = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
-                out[label][course] = (float(np.mean(rates)), std, len(rates))
+            vals = [value(r) for r in runs if r.label == label and r.course == course]
+            if vals:
+                std = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+                out[label][course] = (float(np.mean(vals)), std, len(vals))
     return out
+
+
+def success_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """label -> course -> (mean %, std % over seeds, number of seeds) of the success rate."""
+    return _over_seeds(runs, lambda r: 100.0 * r.success_rate)
+
+
+def progress_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
+    """label -> course -> (mean m, std m over seeds, number of seeds) of the robots' mean progress past the
+    start line; runs without a progress record are left out."""
+    return _over_seeds([r for r in runs if len(r.progress_m)], lambda r: r.mean_progress_m)
 
 
 def metrics_summary(runs: list[CourseRun]) -> dict[str, dict[str, tuple[float, float, int]]]:
@@ -101,14 +120,23 @@ def _pm(mean: float, std: float, digits: int) -> str:
     return f"{mean:.{digits}f} ± {std:.{digits}f}"
 
 
-def success_markdown(runs: list[CourseRun]) -> str:
-    """Table I: mean success rate (%) ± std over seeds, one row per policy, one column per course."""
-    summary, courses = success_summary(runs), _courses(runs)
+def _course_markdown(summary: dict[str, dict[str, tuple[float, float, int]]], courses: list[str],
+                     digits: int) -> str:
     lines = ["| Method | " + " | ".join(courses) + " |", "|---" * (len(courses) + 1) + "|"]
     for label, per_course in summary.items():
-        cells = [_pm(*per_course[c][:2], 2) if c in per_course else "–" for c in courses]
+        cells = [_pm(*per_course[c][:2], digits) if c in per_course else "–" for c in courses]
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def success_markdown(runs: list[CourseRun]) -> str:
+    """Table I: mean success rate (%) ± std over seeds, one row per policy, one column per course."""
+    return _course_markdown(success_summary(runs), _courses(runs), 2)
+
+
+def progress_markdown(runs: list[CourseRun]) -> str:
+    """Progress past the start line (m of the 10 m course) in the first attempt, mean ± std over seeds."""
+    return _course_markdown(progress_summary(runs), _courses(runs), 2)
 
 
 _METRIC_HEADERS = {"D_attn": "D_attn (m) ↓", "D_peak": "D_peak (m) ↓", "A_peak": "A_peak ↑", "H": "H ↓",
@@ -139,16 +167,20 @@ def write_tables(runs: list[CourseRun], out_dir: str | Path, meta: dict | None =
     out.mkdir(parents=True, exist_ok=True)
     paths = {name: out / name for name in
              ("success.md", "attention.md", "success.csv", "attention.csv", "results.json")}
-    paths["success.md"].write_text("Success rate (%), mean ± std over seeds\n\n" + success_markdown(runs))
+    paths["success.md"].write_text(
+        "Success rate (%), mean ± std over seeds\n\n" + success_markdown(runs)
+        + "\nProgress past the start line in the first attempt (m of the 10 m course; robots' mean), "
+          "mean ± std over seeds\n\n" + progress_markdown(runs))
     paths["attention.md"].write_text("Attention–foothold metrics over all touchdown events\n\n"
                                      + metrics_markdown(runs))
     causes = sorted({c for r in runs for c in r.failure_counts})
     with paths["success.csv"].open("w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["label", "course", "seed", "robots", "successes", "success_rate", *causes])
+        w.writerow(["label", "course", "seed", "robots", "successes", "success_rate", "progress_m", *causes])
         for r in runs:
             w.writerow([r.label, r.course, r.seed, len(r.success), int(np.sum(r.success)),
-                        f"{r.success_rate:.6f}", *(r.failure_counts.get(c, 0) for c in causes)])
+                        f"{r.success_rate:.6f}", f"{r.mean_progress_m:.4f}",
+                        *(r.failure_counts.get(c, 0) for c in causes)])
     metrics = metrics_summary(runs)
     with paths["attention.csv"].open("w", newline="") as f:
         w = csv.writer(f)
@@ -160,10 +192,13 @@ def write_tables(runs: list[CourseRun], out_dir: str | Path, meta: dict | None =
         "meta": meta or {},
         "success": {lab: {c: {"mean_pct": m, "std_pct": s, "seeds": n} for c, (m, s, n) in per.items()}
                     for lab, per in success_summary(runs).items()},
+        "progress": {lab: {c: {"mean_m": m, "std_m": s, "seeds": n} for c, (m, s, n) in per.items()}
+                     for lab, per in progress_summary(runs).items()},
         "attention": {lab: {k: {"mean": m, "std": s, "events": n} for k, (m, s, n) in per.items()}
                       for lab, per in metrics.items()},
         "runs": [{"label": r.label, "course": r.course, "seed": r.seed, "robots": len(r.success),
-                  "successes": int(np.sum(r.success)), "failure_counts": r.failure_counts,
+                  "successes": int(np.sum(r.success)), "progress_m": r.mean_progress_m,
+                  "failure_counts": r.failure_counts,
                   "touchdowns": int(len(next(iter(r.metrics.values()), [])))} for r in runs],
     }
     paths["results.json"].write_text(strict_json(record))
