@@ -96,6 +96,36 @@ def host_reads(monkeypatch):
     return reads
 
 
+def test_the_curriculum_env_keeps_the_rollout_free_of_host_reads(host_reads):
+    """On the curriculum layout the training env is a CurriculumEnv: the same sync-free rollout, levels moving,
+    where a plain TransformedEnv would take torchrl's generic step_and_maybe_reset (host reads every step)."""
+    from torchrl.envs import EnvBase, TransformedEnv
+
+    from glad_rl.envs.curriculum import CurriculumEnv, TerrainCurriculum
+
+    def build(cls):
+        env = make_env(num_envs=3, stage=1, seed=0, episode_length_s=0.2, check_action=False,
+                       layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=0.05)
+        env.branch_free_reset = True
+        return cls(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=0))
+
+    env = build(CurriculumEnv)
+    actor, _ = g1_actor_critic("glad")
+    collector = RolloutCollector(env, actor, 24)
+    collector.rollout()
+    host_reads.on = True
+    batch = collector.rollout()
+    host_reads.on = False
+    assert batch["next", "done"].any() and host_reads == []
+    assert env.transform.pop_move_counts().sum() > 0  # the curriculum decided levels on the way
+    plain = build(TransformedEnv)
+    td = plain.reset().set("action", torch.zeros(3, 29))
+    host_reads.on = True
+    EnvBase.step_and_maybe_reset(plain, td)
+    host_reads.on = False
+    assert len(host_reads) >= 2
+
+
 def test_branch_free_rollout_reads_nothing_back_to_the_host(host_reads):
     """The GPU hot path (branch-free resets, no action check, lean collector) has no host sync per step,
     resets and diverged worlds included; torchrl's generic step_and_maybe_reset reads done flags back."""

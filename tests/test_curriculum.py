@@ -1,14 +1,15 @@
-"""TerrainCurriculum: promote / demote / wrap on synthetic distances, and in a TransformedEnv."""
+"""TerrainCurriculum: promote / demote / wrap on synthetic distances, in a TransformedEnv, and CurriculumEnv's
+fused step against torchrl's generic one."""
 
 import math
 
 import pytest
 import torch
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from glad_rl.envs import make_env
-from glad_rl.envs.curriculum import TerrainCurriculum, update_levels
+from glad_rl.envs.curriculum import CurriculumEnv, TerrainCurriculum, update_levels
 
 LAYOUT = dict(layout_types=("slopes",), layout_tile_size=4.0, layout_resolution=0.05)
 
@@ -90,3 +91,47 @@ def test_curriculum_and_env_state_round_trip_through_state_dict():
         b.base_env.load_state_dict({"_extra_state": {**saved, "levels": torch.zeros(2, dtype=torch.long)}})
     with pytest.raises(ValueError, match=r"saved terrain levels must be in \[0, 10\), got \[0, 12, 0\]"):
         b.base_env.load_state_dict({"_extra_state": {**saved, "levels": torch.tensor([0, 12, 0])}})
+
+
+@pytest.mark.parametrize("branch_free", [False, True])
+def test_curriculum_env_fused_step_equals_torchrls_generic_one(branch_free):
+    """CurriculumEnv's step_and_maybe_reset (the env's fused reset with the curriculum's hooks) gives what
+    torchrl's generic one gives through a TransformedEnv, bit for bit on the CPU, over short episodes so that
+    envs reset, partially, and change level many times. ``branch_free`` (the GPU mode) draws every step, so
+    the generic pair is handed the fused pair's generator states after each step."""
+    from torchrl.envs import EnvBase
+
+    def build(cls):
+        env = make_env(num_envs=4, stage=1, seed=3, init_level_max=4, episode_length_s=0.3, **LAYOUT)
+        return cls(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=5))
+
+    fused, generic = build(CurriculumEnv), build(TransformedEnv)
+    fused.base_env.branch_free_reset = branch_free
+    roots = [fused.reset(), generic.reset()]
+    gen = torch.Generator().manual_seed(0)
+    resets, levels_seen = 0, set()
+    for _ in range(40):
+        action = torch.randn(4, 29, generator=gen) * 0.5
+        roots[0]["action"], roots[1]["action"] = action.clone(), action.clone()
+        out_f, roots[0] = fused.step_and_maybe_reset(roots[0])
+        out_g, roots[1] = EnvBase.step_and_maybe_reset(generic, roots[1])
+        resets += int(out_f["next", "done"].sum())
+        levels_seen.update(fused.base_env.levels.tolist())
+        assert (out_f == out_g).all(), "step outputs differ"
+        assert (roots[0] == roots[1]).all(), "reset roots differ"
+        assert torch.equal(fused.base_env.levels, generic.base_env.levels)
+        assert fused.transform.mean_level == generic.transform.mean_level
+        generic.base_env.load_state_dict(fused.base_env.state_dict())
+        generic.transform.load_state_dict(fused.transform.state_dict())
+    assert resets >= 8 and len(levels_seen) >= 3
+    moves = fused.transform.pop_move_counts()
+    assert torch.equal(moves, generic.transform.pop_move_counts()) and moves.sum() > 0
+
+
+def test_curriculum_env_takes_a_curriculum_and_an_env_with_the_fused_step():
+    env = make_env(num_envs=2, stage=1, seed=0, **LAYOUT)
+    with pytest.raises(TypeError, match="curriculum must be a TerrainCurriculum, got Compose"):
+        CurriculumEnv(env, Compose())
+    plain = TransformedEnv(env, Compose())
+    with pytest.raises(TypeError, match="TransformedEnv has no fused step_and_maybe_reset"):
+        CurriculumEnv(plain, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size))

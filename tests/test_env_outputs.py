@@ -184,6 +184,10 @@ def test_gravity_and_the_proprio_layout_for_one_reading_and_for_batches():
     np.testing.assert_allclose(gravity_in_base(quat).numpy(), want, atol=1e-6)
     np.testing.assert_allclose(gravity_in_base(quat[0, 0]).numpy(), want[0, 0], atol=1e-6)
     assert gravity_in_base(quat.double()).dtype == torch.float64  # in the quaternion's precision
+    # by hand: upright, straight down; rolled +90 degrees about x, gravity lies along the base's -y
+    h = 0.5 ** 0.5
+    torch.testing.assert_close(gravity_in_base(torch.tensor([[1.0, 0, 0, 0], [h, h, 0, 0]])),
+                               torch.tensor([[0.0, 0, -1], [0, -1, 0]]), atol=1e-6, rtol=0)
     parts = [torch.randn(n, generator=gen) for n in (3, 3, 3, 29, 29, 29)]
     stand = torch.as_tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
     one = actor_proprio(*parts, stand)

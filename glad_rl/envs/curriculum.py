@@ -1,12 +1,16 @@
-"""The ten-level terrain curriculum as a torchrl Transform (paper, "Training Details")."""
+"""The ten-level terrain curriculum as a torchrl Transform (paper, "Training Details"), and the env under it
+with the base env's fused, sync-free ``step_and_maybe_reset`` (:class:`CurriculumEnv`)."""
 
 from __future__ import annotations
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs.transforms import Transform
+from torchrl.envs import EnvBase
+from torchrl.envs.transforms import Transform, TransformedEnv
 
-__all__ = ["TerrainCurriculum", "level_moves", "update_levels"]
+from glad_rl.envs.threads import single_threaded_torch
+
+__all__ = ["CurriculumEnv", "TerrainCurriculum", "level_moves", "update_levels"]
 
 
 def level_moves(distance: torch.Tensor, commanded: torch.Tensor,
@@ -32,7 +36,11 @@ def update_levels(levels: torch.Tensor, distance: torch.Tensor, commanded: torch
     promote, demote = level_moves(distance, commanded, promote_distance)
     new = (levels + promote.long() - demote.long()).clamp(min=0)
     random_level = torch.randint(0, num_levels, levels.shape, device=gen.device, generator=gen)
-    random_level = random_level.to(levels.device)
+    if levels.device.type == "cuda" and random_level.device.type == "cpu":
+        # A blocking copy from the CPU generator's draw would wait for the GPU's queue: a host sync every
+        # reset, and on a GPU the fused reset runs every step. Pinned, it is copied in stream order.
+        random_level = random_level.pin_memory()
+    random_level = random_level.to(levels.device, non_blocking=True)
     new = torch.where(new >= num_levels, random_level, new)
     return torch.where(mask, new, levels)
 
@@ -90,20 +98,60 @@ class TerrainCurriculum(Transform):
                       for k in (self.level_key, self.distance_key, self.commanded_key)}
         return next_tensordict
 
-    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
-        if tensordict is None or self._last is None or "_reset" not in tensordict.keys():
-            return tensordict
+    def levels_on_reset(self, mask: torch.Tensor) -> torch.Tensor:
+        """New levels (N,) int64 after the last recorded step, moved where ``mask`` (N,) bool is set (the envs
+        being reset); the moves are counted for :meth:`pop_move_counts`."""
         levels = self._last[self.level_key]
-        mask = tensordict.get("_reset").reshape(levels.shape).to(torch.bool)
+        mask = mask.reshape(levels.shape).to(torch.bool)
         distance, commanded = self._last[self.distance_key], self._last[self.commanded_key]
         new = update_levels(levels, distance, commanded, mask, self.num_levels, self.promote_distance,
                             self._gen)
         promoted, demoted = level_moves(distance, commanded, self.promote_distance)
         moves = torch.stack([(promoted & mask).sum(), (demoted & mask).sum()])
         self._moves = moves if self._moves is None else self._moves + moves
-        tensordict.set(self.level_key, new)
+        return new
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase | None:
+        if tensordict is None or self._last is None or "_reset" not in tensordict.keys():
+            return tensordict
+        tensordict.set(self.level_key, self.levels_on_reset(tensordict.get("_reset")))
         return tensordict
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
         self.mean_level = tensordict_reset.get(self.level_key).float().mean()
         return tensordict_reset
+
+
+class CurriculumEnv(TransformedEnv):
+    """``env`` under its :class:`TerrainCurriculum`, stepped by the env's fused ``step_and_maybe_reset``.
+
+    A ``TransformedEnv`` inherits torchrl's generic ``step_and_maybe_reset``, which reads the done flags back
+    to the host every step (``any_done``, the partial reset's checks), each a host sync on a GPU, so wrapping
+    the env in the curriculum would give up its fused, sync-free reset. Here a step is the env's own fused
+    one, with the curriculum's hooks where torchrl calls them: its ``_step`` records the step, its level
+    decision for the done envs (:meth:`TerrainCurriculum.levels_on_reset`) comes before their reset, and
+    ``mean_level`` follows it. On a CPU the result is torchrl's generic path's bit for bit (tested); on a GPU
+    the reset runs every step (the env's ``branch_free_reset``), so the curriculum's generator is drawn every
+    step. ``env`` must have the fused path (``G1LocomotionEnv``).
+
+    Args:
+        env: the base env, on a tiled layout.
+        curriculum: its curriculum (``TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed)``).
+    """
+
+    def __init__(self, env: EnvBase, curriculum: TerrainCurriculum):
+        if not isinstance(curriculum, TerrainCurriculum):
+            raise TypeError(f"curriculum must be a TerrainCurriculum, got {type(curriculum).__name__}")
+        if not hasattr(type(env), "_reset_done"):  # a TransformedEnv forwards attributes: ask the class
+            raise TypeError(f"{type(env).__name__} has no fused step_and_maybe_reset; wrap it in a plain "
+                            "TransformedEnv instead")
+        super().__init__(env, curriculum)
+
+    def step_and_maybe_reset(self, tensordict: TensorDictBase) -> tuple[TensorDictBase, TensorDictBase]:
+        base, curriculum = self.base_env, self.transform
+        with single_threaded_torch(base.device):
+            tensordict, root, done = base._step_and_mdp(tensordict)
+            curriculum._step(tensordict, tensordict.get("next"))
+            root = base._reset_done(root, done, curriculum.levels_on_reset)
+            curriculum.mean_level = base.levels.float().mean()
+        return tensordict, root

@@ -9,6 +9,7 @@ and Warp backends share it.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -278,15 +279,30 @@ class G1LocomotionEnv(EnvBase):
         (:func:`~glad_rl.envs.threads.single_threaded_torch`).
         """
         with single_threaded_torch(self.device):
-            if tensordict.device != self.device:
-                tensordict = tensordict.to(self.device)
-            tensordict.set("next", self._step_proc_data(self._step(tensordict, respawn_diverged=False)))
-            root = self._step_mdp(tensordict)
-            done = tensordict.get(("next", "done")).reshape(self.num_envs)
-            if self.branch_free_reset or bool(done.any()):
-                fresh = self._reset_masked(done)
-                root.update(torch.where(done, fresh, root.select(*fresh.keys(True, True))))
-            return tensordict, root
+            tensordict, root, done = self._step_and_mdp(tensordict)
+            return tensordict, self._reset_done(root, done)
+
+    def _step_and_mdp(self, tensordict: TensorDictBase
+                      ) -> tuple[TensorDictBase, TensorDictBase, torch.Tensor]:
+        """The fused path's first half: one step, written to ``tensordict["next"]``, and torchrl's
+        ``step_mdp`` root; returns (tensordict, root, done (N,) bool)."""
+        if tensordict.device != self.device:
+            tensordict = tensordict.to(self.device)
+        tensordict.set("next", self._step_proc_data(self._step(tensordict, respawn_diverged=False)))
+        root = self._step_mdp(tensordict)
+        return tensordict, root, tensordict.get(("next", "done")).reshape(self.num_envs)
+
+    def _reset_done(self, root: TensorDictBase, done: torch.Tensor,
+                    levels: Callable[[torch.Tensor], torch.Tensor] | None = None) -> TensorDictBase:
+        """The fused path's second half: reset the ``done`` (N,) envs into ``root`` (every step on a GPU,
+        only when one is done on a CPU). ``levels(done)`` -> (N,) int64, when given, is asked first for the
+        levels they respawn on (a :class:`~glad_rl.envs.curriculum.CurriculumEnv`'s decision)."""
+        if self.branch_free_reset or bool(done.any()):
+            if levels is not None:
+                self.levels = torch.where(done, levels(done).to(self.levels), self.levels)
+            fresh = self._reset_masked(done)
+            root.update(torch.where(done, fresh, root.select(*fresh.keys(True, True))))
+        return root
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         """torchrl's reset hook: a (partial) reset from torchrl's input, its ``"_reset"`` mask and optional

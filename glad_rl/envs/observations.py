@@ -9,7 +9,6 @@ from __future__ import annotations
 import torch
 
 from glad_rl.envs.robots.g1 import NUM_JOINTS
-from glad_rl.envs.rotations import quat_rotate_inverse
 
 __all__ = ["PROPRIO_LAYOUT", "PROPRIO_DIM", "CRITIC_PROPRIO_DIM", "gravity_in_base", "actor_proprio",
            "critic_base_velocities", "critic_joint_velocities"]
@@ -46,9 +45,14 @@ def critic_joint_velocities(critic_proprio: torch.Tensor) -> torch.Tensor:
 
 
 def gravity_in_base(quat_wxyz: torch.Tensor) -> torch.Tensor:
-    """(..., 3) unit gravity in the base frame of orientations ``quat_wxyz`` (..., 4), world z up."""
-    down = torch.tensor([0.0, 0.0, -1.0], dtype=quat_wxyz.dtype, device=quat_wxyz.device)
-    return quat_rotate_inverse(quat_wxyz, down.expand(*quat_wxyz.shape[:-1], 3))
+    """(..., 3) unit gravity in the base frame of unit orientations ``quat_wxyz`` (..., 4), world z up.
+
+    The closed form of ``quat_rotate_inverse(q, (0, 0, -1))``, minus the world z axis in the base frame (the
+    rotation matrix's last row): no constant to build, which on a GPU would be a host-to-device copy and a
+    sync every call.
+    """
+    w, x, y, z = quat_wxyz.unbind(-1)
+    return torch.stack((2.0 * (w * y - x * z), -2.0 * (y * z + w * x), 2.0 * (x * x + y * y) - 1.0), dim=-1)
 
 
 def actor_proprio(ang_vel_b: torch.Tensor, gravity_b: torch.Tensor, command: torch.Tensor,

@@ -133,7 +133,7 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     own terrain layout draw, spawns, commands and curriculum draws.
     """
     from glad_rl.envs import make_env
-    from glad_rl.envs.curriculum import TerrainCurriculum
+    from glad_rl.envs.curriculum import CurriculumEnv, TerrainCurriculum
 
     dist = Distributed() if dist is None else dist
     seed = cfg.seed + dist.rank
@@ -142,5 +142,5 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, terrain=cfg.terrain,
                    device=str(dist.device_for(cfg.device)), seed=seed, config=cfg.env, check_action=False)
     if cfg.terrain is None:
-        env = TransformedEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
+        env = CurriculumEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
     return env
