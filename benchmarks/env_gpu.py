@@ -85,17 +85,19 @@ class _PhysicsTimer:
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """``"name:a=1,b=True"`` -> ``("name", {"a": 1, "b": True})``."""
+    """``"name:a=1,b=True,c=('x', 'y')"`` -> ``("name", {"a": 1, "b": True, "c": ("x", "y")})``: the part
+    after the colon is read as Python keyword arguments, so a value may hold commas (a tuple)."""
     name, _, spec = text.partition(":")
     if not name:
         raise argparse.ArgumentTypeError(f"variant needs a name before ':', got {text!r}")
-    overrides = {}
-    for item in filter(None, spec.split(",")):
-        key, eq, value = item.partition("=")
-        if not eq:
-            raise argparse.ArgumentTypeError(f"expected FIELD=VALUE in variant {text!r}, got {item!r}")
-        overrides[key.strip()] = ast.literal_eval(value.strip())
-    return name, overrides
+    try:
+        call = ast.parse(f"f({spec})", mode="eval").body
+        if call.args or any(kw.arg is None for kw in call.keywords):
+            raise ValueError("only FIELD=VALUE items")
+        return name, {kw.arg: ast.literal_eval(kw.value) for kw in call.keywords}
+    except (SyntaxError, ValueError) as e:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE,... (Python literals) in variant {text!r}: "
+                                         f"{e}") from None
 
 
 def bench(num_envs: int, steps: int, warmup: int, repeats: int, device: torch.device, profile_steps: int,
@@ -234,7 +236,13 @@ def main() -> None:
                       f"raw {r['raw_step_ms']:.2f} ms/step, build+warmup {r['build_and_warmup_s']:.0f} s",
                       flush=True)
     card = torch.cuda.get_device_name(device) if device.type == "cuda" else platform.processor() or "cpu"
-    meta = {"device": card, "torch": torch.__version__, "date": time.strftime("%Y-%m-%d"),
+    import mujoco
+    import mujoco_warp
+    import warp
+
+    meta = {"device": card, "torch": torch.__version__, "mujoco": mujoco.__version__,
+            "mujoco_warp": mujoco_warp.__version__, "warp": warp.__version__,
+            "date": time.strftime("%Y-%m-%d"),
             "command": "python benchmarks/env_gpu.py " + " ".join(
                 f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items())}
     (args.out / "env_gpu.json").write_text(json.dumps({"meta": meta, "results": results}, indent=2))
