@@ -260,6 +260,10 @@ def test_a_session_frame_is_the_backends_state_and_the_probes_attention():
         assert att.global_weights.sum() == pytest.approx(1.0, abs=1e-5)
         assert len(att.local_indices) == session.probe.encoder.k
         session.hold_command((0.3, 0.0, -0.2))
+        # before the next step the policy's input is still the old command; a viewer's controls start from
+        # the held one (glad-play --command), so nudging one axis keeps the others
+        assert not np.allclose(session.frame().command, [0.3, 0.0, -0.2])
+        np.testing.assert_allclose(session.controls_command(), [0.3, 0.0, -0.2])
         session.push((1.0, 0.0))
         session.step()
         np.testing.assert_allclose(session.frame().command, [0.3, 0.0, -0.2])

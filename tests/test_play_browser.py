@@ -176,6 +176,27 @@ def test_a_command_set_on_the_page_reaches_the_env(served, page):
     assert controls.paused
 
 
+def test_the_pages_command_sliders_start_at_a_held_command():
+    """glad-play --command holds a command before the page is built: its sliders show it (not the env's
+    sampled command), so moving one slider keeps the other two axes."""
+    from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
+    from glad_rl.viewer.browser import BrowserViewer
+    from glad_rl.viewer.loop import Controls
+    from glad_rl.viewer.session import PlaySession, layout_types
+
+    policy = load_policy(SHIPPED)
+    cfg = checkpoint_env_config(SHIPPED)
+    session = PlaySession(cfg, policy, None, "flat", seed=1)
+    session.hold_command((1.0, 0.0, 0.25))
+    viewer = BrowserViewer(session, Controls(paused=True), "127.0.0.1", 0, layout_types(cfg), mesh_faces=300,
+                           terrain_spacing=0.5)
+    try:
+        assert [slider.value for slider in viewer._gui_command] == [1.0, 0.0, 0.25]
+    finally:
+        viewer.close()
+        session.close()
+
+
 def test_closing_the_page_leaves_the_server_and_the_simulation_running(served, page):
     viewer, session, controls, loop = served
     page.close()

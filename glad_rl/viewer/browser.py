@@ -192,7 +192,7 @@ class BrowserViewer:
             touch = gui.add_checkbox("Pause at each touchdown", initial_value=False)
             touch.on_update(lambda _: setattr(controls, "pause_at_touchdown", bool(touch.value)))
             with gui.add_folder("Velocity command"):
-                cmd = self.session.frame().command
+                cmd = self.session.controls_command()
                 self._gui_command = [
                     gui.add_slider("vx (m/s)", min=-1.5, max=1.5, step=0.05, initial_value=float(cmd[0])),
                     gui.add_slider("vy (m/s)", min=-1.0, max=1.0, step=0.05, initial_value=float(cmd[1])),

@@ -69,7 +69,7 @@ class NativeViewer:
         self._model = session.env.backend.model
         self._data = mujoco.MjData(self._model)
         self.layers = {"global": True, "local": True, "map": False, "foothold": True}
-        self._command = np.asarray(session.frame().command, np.float64).copy()
+        self._command = session.controls_command()
         before = set(threading.enumerate())
         self._handle = mujoco.viewer.launch_passive(self._model, self._data, key_callback=self._on_key,
                                                     show_left_ui=False, show_right_ui=False)

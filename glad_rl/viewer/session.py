@@ -181,6 +181,11 @@ class PlaySession:
         self._held = None if command is None else tuple(float(c) for c in command)
         self.env.commands.hold(None if command is None else torch.tensor(self._held))
 
+    def controls_command(self) -> np.ndarray:
+        """(3,) (vx m/s, vy m/s, yaw rate rad/s) a viewer's command controls start from: the held command
+        (:meth:`hold_command`, applied from the next step), else the policy's current input."""
+        return np.array(self._held if self._held is not None else self.frame().command, np.float64)
+
     def push(self, vel_fl: tuple[float, float]) -> None:
         """Add ``vel_fl`` (forward, left) m/s in the robot's heading frame to its base velocity, as the env's
         own pushes do."""
