@@ -82,8 +82,8 @@ def bench_env(num_envs: int, steps: int, terrain, stage: int, threads: int, devi
     pool, step, ends = RecordingPool(backend._pool), backend.step, []
     backend._pool = pool
 
-    def recording_step(ctrl):
-        step(ctrl)
+    def recording_step(ctrl, held=None):
+        step(ctrl, held)
         ends.append((backend._state.copy(), backend._sensordata.copy()))
 
     backend.step = recording_step
@@ -121,7 +121,7 @@ def bench_env_overhead(num_envs: int, terrain, stage: int, threads: int, device:
     replay = iter(ends)
     no_divergence = torch.zeros(num_envs, dtype=torch.bool, device=env.device)
 
-    def replayed_step(ctrl):
+    def replayed_step(ctrl, held=None):
         state, sensors = next(replay)
         backend._state[:] = state
         backend._sensordata[:] = sensors

@@ -62,16 +62,16 @@ class _PhysicsTimer:
         self.pairs: list = []
         backend.step = self
 
-    def __call__(self, ctrl):
+    def __call__(self, ctrl, held=None):
         if self.device.type == "cuda":
             start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
             start.record()
-            self.inner(ctrl)
+            self.inner(ctrl, held)
             end.record()
             self.pairs.append((start, end))
         else:
             t0 = time.perf_counter()
-            self.inner(ctrl)
+            self.inner(ctrl, held)
             self.pairs.append(time.perf_counter() - t0)
 
     def seconds(self) -> float:

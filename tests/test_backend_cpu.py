@@ -47,6 +47,41 @@ def test_protocol_and_parity_with_mj_step(model):
     b.close()
 
 
+def test_an_action_delay_holds_the_last_targets_for_the_first_substeps(model):
+    """action_delay_substeps=2 of 5: mj_step with ``held`` for two substeps, then ``ctrl`` for three; without
+    ``held`` the whole step takes ``ctrl``."""
+    n, sub, delay = 2, 5, 2
+    b = make_backend("cpu", model, n, sub, nthread=1, action_delay_substeps=delay)
+    assert b.action_delay_substeps == delay
+    qpos = _stand(n, model.nq)
+    b.set_state(torch.ones(n, dtype=torch.bool), qpos, torch.zeros(n, model.nv))
+    gen = torch.Generator().manual_seed(1)
+    stand = torch.tensor(g1.STAND_JOINT_POS, dtype=torch.float32)
+    held, ctrl, last = (stand + 0.3 * torch.randn(n, 29, generator=gen) for _ in range(3))
+    b.step(ctrl, held)
+    b.step(last)  # no held: all substeps take ``last``
+    for i in range(n):
+        d = mujoco.MjData(model)
+        d.qpos[:] = qpos[i].double().numpy()
+        mujoco.mj_forward(model, d)
+        d.qacc_warmstart[:] = 0.0
+        for k in range(sub):
+            d.ctrl[:] = (held if k < delay else ctrl)[i].double().numpy()
+            mujoco.mj_step(model, d)
+        d.qacc_warmstart[:] = 0.0
+        d.ctrl[:] = last[i].double().numpy()
+        for _ in range(sub):
+            mujoco.mj_step(model, d)
+        np.testing.assert_allclose(b.qpos[i].numpy(), d.qpos, atol=1e-5)
+        np.testing.assert_allclose(b.qvel[i].numpy(), d.qvel, atol=1e-4)
+    with pytest.raises(ValueError, match=r"held must have shape \(2, 29\), got \(2, 28\)"):
+        b.step(ctrl, held[:, :28])
+    b.close()
+    for bad in (-1, 5, True, 1.5):
+        with pytest.raises(ValueError, match=rf"action_delay_substeps must be an int in \[0, 5\).* {bad!r}"):
+            make_backend("cpu", model, n, sub, action_delay_substeps=bad)
+
+
 def test_push_through_set_qvel_steps_like_set_state(model):
     """set_qvel writes only the masked envs' velocities, recomputes nothing, and the next step matches a
     push through set_state (rollout starts every policy step from the state alone; set_state here

@@ -110,6 +110,27 @@ def test_step_parity_with_cpu_backend(backends):
         _assert_close(warp, cpu, f"policy step {k}")
 
 
+def test_action_delay_parity_with_cpu_backend(plane_model):
+    """With action_delay_substeps=2 both backends hold the last targets for two substeps alike (the warp
+    backend runs them as their own piece of work), and the delay changes the motion."""
+    pair = (MujocoWarpBackend(plane_model, N, SUBSTEPS, device="cpu", action_delay_substeps=2),
+            MujocoCpuBackend(plane_model, N, SUBSTEPS, action_delay_substeps=2))
+    undelayed = MujocoCpuBackend(plane_model, N, SUBSTEPS)
+    gen = _reset_both((*pair, undelayed), seed=3)
+    held = _random_ctrl(gen)
+    for k in range(10):
+        ctrl = _random_ctrl(gen)
+        for b in pair:
+            b.step(ctrl, held)
+        undelayed.step(ctrl)
+        held = ctrl
+        _assert_close(*pair, f"policy step {k}")
+    assert (pair[1].qvel - undelayed.qvel).abs().max() > 100 * QVEL_TOL  # the delay has an effect
+    for b in pair[1:]:
+        b.close()
+    undelayed.close()
+
+
 def test_partial_set_state_parity_and_isolation(backends):
     warp, cpu = backends
     gen = _reset_both(backends, seed=1)

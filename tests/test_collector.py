@@ -97,8 +97,9 @@ def host_reads(monkeypatch):
 
 
 def test_the_curriculum_env_keeps_the_rollout_free_of_host_reads(host_reads):
-    """On the curriculum layout the training env is a CurriculumEnv: the same sync-free rollout, levels moving,
-    where a plain TransformedEnv would take torchrl's generic step_and_maybe_reset (host reads every step)."""
+    """On the curriculum layout the training env is a CurriculumEnv: the same sync-free rollout, levels
+    moving, where a plain TransformedEnv would take torchrl's generic step_and_maybe_reset (host reads every
+    step)."""
     from torchrl.envs import EnvBase, TransformedEnv
 
     from glad_rl.envs.curriculum import CurriculumEnv, TerrainCurriculum

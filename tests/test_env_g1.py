@@ -276,14 +276,42 @@ def test_nan_state_resets_that_env_only():
     assert torch.isfinite(env.backend.qpos).all()
 
 
+def test_an_action_delay_hands_the_backend_the_last_steps_targets():
+    """``action_delay_substeps``: the env gives the backend the last step's joint targets to hold first
+    (after a reset the stand pose: no last action); without a delay it gives none."""
+    env = make_env(num_envs=2, terrain="flat", seed=0, action_delay_substeps=2)
+    assert env.backend.action_delay_substeps == 2
+    calls, physics_step = [], env.backend.step
+    env.backend.step = lambda ctrl, held=None: calls.append((ctrl.clone(), held)) or physics_step(ctrl, held)
+    td = env.reset()
+    gen = torch.Generator().manual_seed(0)
+    actions = [0.5 * torch.randn(2, 29, generator=gen) for _ in range(2)]
+    for a in actions:
+        _, td = env.step_and_maybe_reset(td.set("action", a.clone()))
+    stand, scale = env._stand_q, env._action_scale
+    torch.testing.assert_close(calls[0][1], stand.expand(2, -1))
+    clip = env.cfg.action_clip
+    torch.testing.assert_close(calls[1][1], stand + actions[0].clamp(-clip, clip) * scale)
+    torch.testing.assert_close(calls[1][1], calls[0][0])  # what the first step commanded
+    env.close()
+    plain = make_env(num_envs=2, terrain="flat", seed=0)
+    seen, plain_step = [], plain.backend.step
+    plain.backend.step = lambda ctrl, held=None: seen.append(held) or plain_step(ctrl, held)
+    plain.step_and_maybe_reset(plain.reset().set("action", torch.zeros(2, 29)))
+    assert seen == [None]
+    plain.close()
+    with pytest.raises(ValueError, match=r"action_delay_substeps must be an int in \[0, 5\).*got 5"):
+        make_env(num_envs=1, terrain="flat", action_delay_substeps=5)
+
+
 def test_step_and_maybe_reset_runs_torch_on_one_thread_and_restores_the_count():
     env = make_env(num_envs=2, terrain="flat", seed=0)
     seen = []
     physics_step, reset_masked = env.backend.step, env._reset_masked
 
-    def backend_step(ctrl):
+    def backend_step(ctrl, held=None):
         seen.append(("physics", torch.get_num_threads()))
-        physics_step(ctrl)
+        physics_step(ctrl, held)
 
     def reset_proc_data(*args):  # the partial reset of the done env and its merge
         seen.append(("reset", torch.get_num_threads()))

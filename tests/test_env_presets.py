@@ -62,6 +62,8 @@ def _without_off_terms_parameters(flat: dict) -> dict:
 
 #: Reward terms added after the snapshot, each off in every preset (so they change no number).
 ADDED_TERMS = ("joint_vel_limits",)
+#: Other fields added after the snapshot, at the value that changes nothing in every preset.
+ADDED_FIELDS = {"sim.action_delay_substeps": 0}
 
 
 @pytest.mark.parametrize("key", sorted(json.loads(SNAPSHOT.read_text())))
@@ -70,7 +72,9 @@ def test_each_preset_resolves_to_the_config_it_gave_as_a_dict(key):
     now = json.loads(json.dumps(_flat(make_config(int(stage), preset))))  # tuples as JSON lists
     then = _as_today(json.loads(SNAPSHOT.read_text())[key])
     assert all(now[f"rewards.{term}.weight"] == 0.0 for term in ADDED_TERMS)
-    now = {k: v for k, v in now.items() if not k.startswith(tuple(f"rewards.{t}." for t in ADDED_TERMS))}
+    assert all(now[name] == value for name, value in ADDED_FIELDS.items())
+    now = {k: v for k, v in now.items() if not k.startswith(tuple(f"rewards.{t}." for t in ADDED_TERMS))
+           and k not in ADDED_FIELDS}
     assert set(now) == set(then)
     assert _without_off_terms_parameters(now) == _without_off_terms_parameters(then)
 

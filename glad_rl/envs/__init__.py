@@ -1,7 +1,8 @@
 """G1 locomotion environment, its terrain curriculum, terrain and physics backends.
 
-``G1LocomotionEnv``, ``make_env``, ``TerrainCurriculum`` and ``CurriculumEnv`` load on first use (PEP 562), so that the
-torch-free :mod:`glad_rl.envs.config` (presets a recipe's ``--help`` lists) imports without torch.
+``G1LocomotionEnv``, ``make_env``, ``TerrainCurriculum`` and ``CurriculumEnv`` load on first use (PEP 562),
+so that the torch-free :mod:`glad_rl.envs.config` (presets a recipe's ``--help`` lists) imports without
+torch.
 """
 
 from glad_rl._lazy import lazy_exports

@@ -44,6 +44,12 @@ class SimConfig:
     ``terrain_colliders``: the ``glad_rl.envs.robots.g1.COLLIDER_GROUPS`` that collide with the terrain
     (None: all 23 pairs). A dropped group passes through the terrain and no longer counts as an undesired
     (or, for pelvis / torso / head, fatal) contact.
+
+    ``action_delay_substeps``: the first this many substeps of a policy step keep the previous step's
+    joint targets, an actuation latency of that many ``timestep`` s (ours, 0 in every preset; the paper
+    has none). On the real G1 the policy acts on a state 5-11 ms old (the DDS bridge's median and p99,
+    docs/BENCHMARKS.md), and a walker trained without latency tolerates under about 10 ms; 2 substeps
+    model 8 ms.
     """
 
     timestep: float = 0.004
@@ -53,6 +59,7 @@ class SimConfig:
     pd_natural_freq_hz: float = 10.0  # mjlab's G1 gains; see glad_rl.envs.robots.g1
     nthread: int | None = None  # rollout threads of the CPU backend (None: all cores)
     terrain_colliders: tuple[str, ...] | None = None
+    action_delay_substeps: int = 0
 
     @property
     def policy_dt(self) -> float:

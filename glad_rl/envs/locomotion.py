@@ -362,7 +362,12 @@ class G1LocomotionEnv(EnvBase):
                 raise ValueError("action contains NaN or inf values")
             action = action.to(self.device, torch.float32).clamp(-cfg.action_clip, cfg.action_clip)
             target = self._stand_q + action * self._action_scale
-            self.backend.step(target)
+            # With an actuation delay the last step's targets hold for the first substeps (after a reset:
+            # prev_action is zero, the stand pose).
+            held = None
+            if cfg.sim.action_delay_substeps:
+                held = self._stand_q + self.prev_action * self._action_scale
+            self.backend.step(target, held)
 
             b = self.backend
             draws = self._draws(push=True)
@@ -518,5 +523,6 @@ def make_env(backend: str = "cpu", num_envs: int = 4, stage: int | None = None, 
                            ls_iterations=cfg.sim.ls_iterations, pd_natural_freq_hz=cfg.sim.pd_natural_freq_hz,
                            terrain_colliders=cfg.sim.terrain_colliders)
     kwargs = {"nthread": cfg.sim.nthread} if backend == "cpu" else {}
-    phys = make_backend(backend, model, num_envs, cfg.sim.decimation, device=dev, **kwargs)
+    phys = make_backend(backend, model, num_envs, cfg.sim.decimation, device=dev,
+                        action_delay_substeps=cfg.sim.action_delay_substeps, **kwargs)
     return G1LocomotionEnv(phys, scene, cfg, seed=seed)

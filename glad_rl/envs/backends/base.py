@@ -23,12 +23,15 @@ class PhysicsBackend(Protocol):
             body and geom ids) are read from it.
         num_envs: number of parallel worlds.
         substeps: physics steps per :meth:`step` call (the decimation under PD control).
+        action_delay_substeps: the first this many substeps of a :meth:`step` hold its ``held`` targets
+            (actuation latency; 0: none).
         device: where the state tensors live.
     """
 
     model: mujoco.MjModel
     num_envs: int
     substeps: int
+    action_delay_substeps: int
     device: torch.device
 
     @property
@@ -56,8 +59,10 @@ class PhysicsBackend(Protocol):
         """
         ...
 
-    def step(self, ctrl: torch.Tensor) -> None:
-        """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): actuator targets."""
+    def step(self, ctrl: torch.Tensor, held: torch.Tensor | None = None) -> None:
+        """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): actuator targets. With
+        ``action_delay_substeps`` d > 0 and ``held`` (num_envs, nu), the last step's targets, the first d
+        substeps hold ``held`` and the rest ``ctrl``."""
         ...
 
     def set_state(self, env_mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
@@ -92,3 +97,11 @@ class PhysicsBackend(Protocol):
         Stepping or setting state afterwards raises a RuntimeError.
         """
         ...
+
+
+def check_action_delay(delay: int, substeps: int) -> int:
+    """``delay`` as an int in [0, substeps): ValueError naming it otherwise."""
+    if isinstance(delay, bool) or not isinstance(delay, int) or not 0 <= delay < substeps:
+        raise ValueError(f"action_delay_substeps must be an int in [0, {substeps}) (the substeps of a policy "
+                         f"step), got {delay!r}")
+    return delay

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from mujoco import rollout
 
+from glad_rl.envs.backends.base import check_action_delay
 from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 __all__ = ["MujocoCpuBackend"]
@@ -39,7 +40,8 @@ class MujocoCpuBackend:
     """
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int,
-                 device: str | torch.device = "cpu", nthread: int | None = None):
+                 device: str | torch.device = "cpu", nthread: int | None = None,
+                 action_delay_substeps: int = 0):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if substeps < 1:
@@ -47,6 +49,7 @@ class MujocoCpuBackend:
         self.model = model
         self.num_envs = int(num_envs)
         self.substeps = int(substeps)
+        self.action_delay_substeps = check_action_delay(action_delay_substeps, self.substeps)
         self.device = torch.device(device)
         self.nthread = max(1, min(self.num_envs, nthread or os.cpu_count() or 1))
         self._pool = rollout.Rollout(nthread=self.nthread)
@@ -109,12 +112,17 @@ class MujocoCpuBackend:
         self._sensors = to_torch(self._sensordata)
 
     # -- stepping ----------------------------------------------------------------------------------
-    def step(self, ctrl: torch.Tensor) -> None:
-        """Advance ``substeps`` steps holding ``ctrl`` (num_envs, nu) position targets (rad)."""
-        if tuple(ctrl.shape) != (self.num_envs, self.model.nu):
-            raise ValueError(f"ctrl must have shape {(self.num_envs, self.model.nu)}, "
-                             f"got {tuple(ctrl.shape)}")
+    def step(self, ctrl: torch.Tensor, held: torch.Tensor | None = None) -> None:
+        """Advance ``substeps`` steps holding ``ctrl`` (num_envs, nu) position targets (rad); the first
+        ``action_delay_substeps`` hold ``held`` instead when given (:class:`PhysicsBackend`)."""
+        want = (self.num_envs, self.model.nu)
+        for name, value in (("ctrl", ctrl), ("held", held)):
+            if value is not None and tuple(value.shape) != want:
+                raise ValueError(f"{name} must have shape {want}, got {tuple(value.shape)}")
         self._ctrl[:] = ctrl.detach().to("cpu", torch.float64).numpy()[:, None, :]
+        d = self.action_delay_substeps
+        if d and held is not None:  # rollout takes a control per substep
+            self._ctrl[:, :d] = held.detach().to("cpu", torch.float64).numpy()[:, None, :]
         self._pool.rollout(self._models, self._datas, self._state, self._ctrl, skip_checks=True,
                            nstep=self.substeps, state=self._state_out, sensordata=self._sensor_out)
         expected_time = self._state[:, 0] + self.substeps * self.model.opt.timestep

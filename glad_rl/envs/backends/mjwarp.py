@@ -26,6 +26,7 @@ import mujoco
 import numpy as np
 import torch
 
+from glad_rl.envs.backends.base import check_action_delay
 from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 try:
@@ -138,11 +139,14 @@ class MujocoWarpBackend:
         overflow_check_every: policy steps between host reads of the overflow flags; default 1 on
             the CPU (a read costs nothing there) and 50 (1 s of simulated time at 50 Hz) on CUDA,
             where each read synchronises the host with the GPU.
+        action_delay_substeps: the first this many substeps of a :meth:`step` hold the ``held`` targets
+            (their own CUDA graph, then the rest's); 0: one graph of all substeps.
     """
 
     def __init__(self, model: mujoco.MjModel, num_envs: int, substeps: int,
                  device: str | torch.device = "cuda", nconmax: int | None = None, njmax: int | None = None,
-                 torso_body: str = TORSO_BODY, overflow_check_every: int | None = None):
+                 torso_body: str = TORSO_BODY, overflow_check_every: int | None = None,
+                 action_delay_substeps: int = 0):
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if substeps < 1:
@@ -166,6 +170,7 @@ class MujocoWarpBackend:
         self.model = model
         self.num_envs = int(num_envs)
         self.substeps = int(substeps)
+        self.action_delay_substeps = check_action_delay(action_delay_substeps, self.substeps)
         self.overflow_check_every = int(check_every)
         self._torso_id = torso_id
         pairs = terrain_pair_ids(model).tolist()
@@ -234,12 +239,21 @@ class MujocoWarpBackend:
         return self._d.naconmax
 
     # -- stepping --------------------------------------------------------------------------------
-    def step(self, ctrl: torch.Tensor) -> None:
-        """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): position targets (rad)."""
-        if ctrl.shape != self._ctrl.shape:
-            raise ValueError(f"ctrl must have shape {tuple(self._ctrl.shape)}, got {tuple(ctrl.shape)}")
-        self._ctrl.copy_(ctrl)
-        self._run(self._substeps)
+    def step(self, ctrl: torch.Tensor, held: torch.Tensor | None = None) -> None:
+        """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): position targets (rad); the
+        first ``action_delay_substeps`` hold ``held`` instead when given (:class:`PhysicsBackend`)."""
+        for name, value in (("ctrl", ctrl), ("held", held)):
+            if value is not None and value.shape != self._ctrl.shape:
+                raise ValueError(f"{name} must have shape {tuple(self._ctrl.shape)}, "
+                                 f"got {tuple(value.shape)}")
+        if self.action_delay_substeps and held is not None:
+            self._ctrl.copy_(held)
+            self._run(self._held_substeps)
+            self._ctrl.copy_(ctrl)  # in stream order: after the held substeps, before the rest
+            self._run(self._later_substeps)
+        else:
+            self._ctrl.copy_(ctrl)
+            self._run(self._substeps)
         self._steps_since_check += 1
         if self._steps_since_check >= self.overflow_check_every:
             self.check_overflow()
@@ -344,12 +358,19 @@ class MujocoWarpBackend:
             raise ValueError(f"{name} must have shape ({self.num_envs},), got {tuple(value.shape)}")
         return value.to(self.device, torch.float32)
 
-    def _substeps(self) -> None:
-        for _ in range(self.substeps):
+    def _substeps(self, count: int | None = None) -> None:
+        for _ in range(self.substeps if count is None else count):
             mjw.step(self._m, self._d)
             d = self._d
             wp.launch(_track_peaks, dim=self.num_envs, inputs=[d.nacon, d.ncollision, d.nefc],
                       outputs=[self._peaks])
+
+    # Two more pieces of work, each its own CUDA graph (graphs are kept by the work's name).
+    def _held_substeps(self) -> None:
+        self._substeps(self.action_delay_substeps)
+
+    def _later_substeps(self) -> None:
+        self._substeps(self.substeps - self.action_delay_substeps)
 
     def _forward(self) -> None:
         mjw.forward(self._m, self._d)
