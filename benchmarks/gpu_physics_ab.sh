@@ -15,6 +15,8 @@
 #    warp-lang install (pip install --no-deps --target SITE ...) that shadows the installed physics through
 #    PYTHONPATH (a release's first run compiles its kernels; its warm-up absorbs that). Table:
 #    OUT_DIR/runs.json, each run's medians over the rounds and the versions it loaded.
+# AB_SETTINGS=0 skips stage 1 and AB_RESETS=0 the generic reset (the fused one stays, as the releases'
+# baseline), so the job can be split over two calls.
 # CPU smoke test of the script itself: AB_DEVICE=cpu AB_ENVS=2 AB_STEPS=2 bash ... OUT_DIR [SITE ...]
 set -u
 out=${1:?usage: gpu_physics_ab.sh OUT_DIR [SITE ...]}; shift
@@ -24,11 +26,13 @@ quiet() { grep --line-buffered -v -E "^Module |^Warp |^   |^USDT"; }
 common=(--device "$dev" --num-envs "$envs" --stage 1 --steps "$steps" --warmup 5 --repeats 3 --profile-steps 3)
 arms_off="terrain_colliders=('feet','shins','thighs','hips','pelvis','torso','head','hands')"
 
-timeout 300 python benchmarks/env_gpu.py "${common[@]}" --rounds 2 --variant default: \
-  --variant coarse_0.05:layout_coarse_resolution=0.05 --variant coarse_0.1:layout_coarse_resolution=0.1 \
-  --variant no_arms:"$arms_off" --variant dt5x4:timestep=0.005,decimation=4 --out "$out/settings" 2>&1 | quiet
+if [ "${AB_SETTINGS:-1}" = 1 ]; then
+  timeout 300 python benchmarks/env_gpu.py "${common[@]}" --rounds 2 --variant default: \
+    --variant coarse_0.05:layout_coarse_resolution=0.05 --variant coarse_0.1:layout_coarse_resolution=0.1 \
+    --variant no_arms:"$arms_off" --variant dt5x4:timestep=0.005,decimation=4 --out "$out/settings" 2>&1 | quiet
+fi
 
-runs=("fused||" "generic||--generic-reset")
+runs=("fused||"); [ "${AB_RESETS:-1}" = 1 ] && runs+=("generic||--generic-reset")  # fused: the baseline
 for site in "$@"; do runs+=("$(basename "$site")|$site|"); done
 for r in 1 2; do
   for run in "${runs[@]}"; do
@@ -38,7 +42,7 @@ for r in 1 2; do
     echo "round $r: $name"
     # shellcheck disable=SC2086  # flags: zero or one word
     PYTHONPATH="$path" timeout $t python benchmarks/env_gpu.py "${common[@]}" $flags --out "$out/r$r-$name" 2>&1 \
-      | quiet | grep --line-buffered "^\[" 
+      | quiet | grep --line-buffered "^\["
   done
 done
 names=(); for run in "${runs[@]}"; do names+=("${run%%|*}"); done
