@@ -18,6 +18,20 @@ def _stand(n, nq):
     return torch.tensor(g1.STAND_QPOS, dtype=torch.float32).expand(n, nq).clone()
 
 
+def _mj_reference(model, qpos: torch.Tensor, targets: list[list[torch.Tensor]]) -> mujoco.MjData:
+    """One MjData from ``qpos`` (nq,) stepped by mj_step through ``targets`` (policy steps x substeps of
+    (nu,) ctrl), its warm start cold at each policy step (as rollout does)."""
+    d = mujoco.MjData(model)
+    d.qpos[:] = qpos.double().numpy()
+    mujoco.mj_forward(model, d)
+    for step in targets:
+        d.qacc_warmstart[:] = 0.0
+        for ctrl in step:
+            d.ctrl[:] = ctrl.double().numpy()
+            mujoco.mj_step(model, d)
+    return d
+
+
 def test_protocol_and_parity_with_mj_step(model):
     n, sub = 3, 5
     b = make_backend("cpu", model, n, sub, nthread=2)
@@ -30,16 +44,8 @@ def test_protocol_and_parity_with_mj_step(model):
              for _ in range(4)]
     for c in ctrls:
         b.step(c)
-    # Reference: one MjData per env, mj_step with a cold warmstart at each policy step (as rollout does).
     for i in range(n):
-        d = mujoco.MjData(model)
-        d.qpos[:] = qpos[i].double().numpy()
-        mujoco.mj_forward(model, d)
-        for c in ctrls:
-            d.qacc_warmstart[:] = 0.0
-            d.ctrl[:] = c[i].double().numpy()
-            for _ in range(sub):
-                mujoco.mj_step(model, d)
+        d = _mj_reference(model, qpos[i], [[c[i]] * sub for c in ctrls])
         np.testing.assert_allclose(b.qpos[i].numpy(), d.qpos, atol=1e-5)
         np.testing.assert_allclose(b.qvel[i].numpy(), d.qvel, atol=1e-4)
         np.testing.assert_allclose(b.sensordata[i].numpy(), d.sensordata, atol=1e-3, rtol=1e-5)
@@ -61,17 +67,7 @@ def test_an_action_delay_holds_the_last_targets_for_the_first_substeps(model):
     b.step(ctrl, held)
     b.step(last)  # no held: all substeps take ``last``
     for i in range(n):
-        d = mujoco.MjData(model)
-        d.qpos[:] = qpos[i].double().numpy()
-        mujoco.mj_forward(model, d)
-        d.qacc_warmstart[:] = 0.0
-        for k in range(sub):
-            d.ctrl[:] = (held if k < delay else ctrl)[i].double().numpy()
-            mujoco.mj_step(model, d)
-        d.qacc_warmstart[:] = 0.0
-        d.ctrl[:] = last[i].double().numpy()
-        for _ in range(sub):
-            mujoco.mj_step(model, d)
+        d = _mj_reference(model, qpos[i], [[held[i]] * delay + [ctrl[i]] * (sub - delay), [last[i]] * sub])
         np.testing.assert_allclose(b.qpos[i].numpy(), d.qpos, atol=1e-5)
         np.testing.assert_allclose(b.qvel[i].numpy(), d.qvel, atol=1e-4)
     with pytest.raises(ValueError, match=r"held must have shape \(2, 29\), got \(2, 28\)"):
