@@ -6,8 +6,10 @@ foot air time and stance slip at fixed forward commands (``glad_rl.eval.walk``).
         --out runs/walk_l3
 
 Defaults: 64 robots per command, vx in {0.5, 1.0, 1.5} m/s, 10 s each, measured after a 2 s settle,
-stage-1 env (no noise or pushes), the env config the checkpoint holds otherwise. Writes ``walk.json`` and
-``walk.md`` under ``--out`` (refused where they exist, unless ``--force``) and prints the table.
+stage-1 env (no noise or pushes), the env config the checkpoint holds otherwise; ``--env FIELD=VALUE``
+changes a field of it (a robustness check: ``--env action_delay_substeps=2`` acts 8 ms late). Writes
+``walk.json`` and ``walk.md`` under ``--out`` (refused where they exist, unless ``--force``) and prints the
+table.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, error, fail, quiet_warp
+from glad_rl.cli import DefaultsHelpFormatter, OneLineErrorParser, error, fail, parse_field_value, quiet_warp
 from glad_rl.outputs import FORCE_HELP, refuse_existing
 
 PROG = "eval_walk.py"
@@ -41,6 +43,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--env-stage", type=int, default=1, choices=(1, 2),
                    help="env randomisation of this training stage (1: none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the env's draws")
+    p.add_argument("--env", type=parse_field_value, action="append", default=[], metavar="FIELD=VALUE",
+                   help="an override of the checkpoint's env config, repeatable (glad_rl.envs.config."
+                        "override_names), VALUE as JSON; e.g. --env action_delay_substeps=2")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--force", action="store_true", help=FORCE_HELP)
     args = p.parse_args(argv)
@@ -58,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.backend == "warp":
         quiet_warp(args.device)
     from glad_rl.envs import make_env
-    from glad_rl.envs.config import with_stage
+    from glad_rl.envs.config import with_overrides, with_stage
     from glad_rl.eval.walk import WalkCheckConfig, walk_check, walk_markdown, write_walk_results
     from glad_rl.training.checkpoint import load_checkpoint
     from glad_rl.training.trained_policy import checkpoint_env_config, load_policy
@@ -68,10 +73,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg.validate()
         state = load_checkpoint(args.checkpoint)
+        env_cfg = with_overrides(with_stage(checkpoint_env_config(state), args.env_stage), **dict(args.env))
         refuse_existing("--out", args.out, [Path(args.out) / name for name in OUTPUTS], args.force)
     except (ValueError, FileNotFoundError) as err:
         return error(PROG, str(err))
-    env_cfg = with_stage(checkpoint_env_config(state), args.env_stage)
     policy = load_policy(args.checkpoint, device=args.device)
 
     def build(vx: float):
@@ -88,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     results = walk_check(policy, build, cfg)
     meta = {"checkpoint": args.checkpoint, "iteration": int(state["iteration"]), "encoder": state["encoder"],
             "backend": args.backend, "device": args.device, "env_stage": args.env_stage,
+            "env_overrides": dict(args.env),
             "config": {k: v for k, v in vars(cfg).items()}}
     path = write_walk_results(results, args.out, meta)
     print(walk_markdown(results))

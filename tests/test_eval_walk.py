@@ -156,4 +156,13 @@ def test_recipe_on_a_trained_checkpoint(tmp_path, load_script):
                         "--duration", "0.3", "--settle", "0.1", "--out", str(out)]) == 0
     saved = json.loads((out / "walk.json").read_text())
     assert saved["meta"]["iteration"] == 1 and saved["results"][0]["command_vx"] == 1.0
+    assert saved["meta"]["env_overrides"] == {}
+    # under a changed env (a robustness check): recorded; an unknown field refused by name
+    assert recipe.main(["--checkpoint", str(trainer.last_path), "--robots", "2", "--commands", "1.0",
+                        "--duration", "0.3", "--settle", "0.1", "--env", "action_delay_substeps=2",
+                        "--out", str(tmp_path / "delayed")]) == 0
+    delayed = json.loads((tmp_path / "delayed" / "walk.json").read_text())
+    assert delayed["meta"]["env_overrides"] == {"action_delay_substeps": 2}
+    assert recipe.main(["--checkpoint", str(trainer.last_path), "--env", "no_such_field=1",
+                        "--out", str(tmp_path / "bad")]) == 2
     assert recipe.main(["--checkpoint", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
