@@ -9,9 +9,12 @@ repository.
 
 - ``<name>.pt``: the checkpoint, optimiser included (refused over 8 MB);
 - ``<name>.json``: the chain's provenance, one entry per piece (commit, command, iterations from/to, env
-  steps, wall time from the logged ``iteration_time_s``, card, date, and the last logged tracking error,
-  episode length and fall rate), and the checkpoint the chain started from (``init_from``: the
-  ``--init-from`` of its first piece, a path in the tree of that piece's commit; null from scratch);
+  steps, wall time from the logged ``iteration_time_s``, the whole job's seconds from ``train.log``'s last
+  "exited ... after S s" line (``job_s``: the trainer's start and warp's kernel compile included; null
+  without a ``train.log``), card, date (``last.pt``'s modification time: when the piece saved it), and
+  the last logged tracking error, episode length and fall rate), and the checkpoint the chain started from
+  (``init_from``: the ``--init-from`` of its first piece, a path in the tree of that piece's commit; null
+  from scratch);
 - ``<name>_curves.csv``: the chain's training curves, one row per iteration (a piece's rows replace any
   it repeats);
 
@@ -25,6 +28,7 @@ import csv
 import io
 import json
 import math
+import re
 import shutil
 import sys
 import tarfile
@@ -61,6 +65,15 @@ def read_logged(logs_tgz: Path) -> dict[str, dict[int, float]]:
                     continue
             out[path.stem] = values
     return out
+
+
+def job_seconds(train_log: Path) -> float | None:
+    """Seconds of the piece's training job: the last ``ppo_glad.py exited with RC after S s`` line that
+    ``recipes/train_on_device.sh`` writes to ``train.log``; None without the file or the line."""
+    if not train_log.is_file():
+        return None
+    found = re.findall(r"^ppo_glad\.py exited with -?\d+ after (\d+) s$", train_log.read_text(), re.M)
+    return float(found[-1]) if found else None
 
 
 def merge_curves(path: Path, logged: dict[str, dict[int, float]]) -> list[dict[str, float]]:
@@ -141,10 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     times = logged.get("iteration_time_s", {})
     meta["pieces"].append({
         "commit": git_commit(), "command": args.command, "card": args.card,
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(ckpt.stat().st_mtime)),
         "iteration_from": start, "iteration_to": end,
         "env_steps": (end - start) * cfg["num_envs"] * cfg["ppo"]["steps_per_env"],
         "wall_time_s": round(sum(v for it, v in times.items() if start < it <= end), 1),
+        "job_s": job_seconds(args.piece / "train.log"),
         "last": {k: last_finite(rows, k) for k in ("lin_vel_error", "episode_length", "fall_rate")},
     })
     meta.update(encoder=state["encoder"], stage=state["stage"], num_envs=cfg["num_envs"],

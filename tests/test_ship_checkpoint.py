@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 import torch
@@ -87,11 +88,21 @@ def test_chain_pieces_extend_the_provenance_and_the_curves(run, tmp_path, load_s
     pieces = [(p["iteration_from"], p["iteration_to"], p["command"]) for p in meta["pieces"]]
     assert pieces == [(0, 2, "first")] and meta["init_from"] is None  # trained from scratch
     assert meta["env_steps"] == 2 * 2 * 4 and meta["pieces"][0]["wall_time_s"] > 0
+    assert meta["pieces"][0]["job_s"] is None  # no train.log brought back
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime((piece / "last.pt").stat().st_mtime))
+    assert meta["pieces"][0]["date"] == stamp  # when the piece saved its checkpoint, not when it was folded
     assert set(meta["pieces"][0]["last"]) == {"lin_vel_error", "episode_length", "fall_rate"}
     assert load_checkpoint(wip / "tiny.pt")["optimizer"]["state"]  # resumable: Adam's moments kept
     rows = (wip / "tiny_curves.csv").read_text().splitlines()
     assert rows[0].startswith("iteration,lin_vel_error") and [r.split(",")[0] for r in rows[1:]] == ["1", "2"]
     assert plot.is_file()
+    # The job's own seconds, from the last exit line train_on_device.sh wrote (a retry writes two).
+    log = tmp_path / "train.log"
+    log.write_text("iter 1/2 ...\nppo_glad.py exited with 1 after 31 s\n"
+                   "ppo_glad.py exited with 124 after 484 s\n")
+    assert recipe.job_seconds(log) == 484.0 and recipe.job_seconds(tmp_path / "absent.log") is None
+    log.write_text("iter 1/2 ...\n")
+    assert recipe.job_seconds(log) is None
     # The same checkpoint again is no progress: refused, the chain unchanged.
     assert recipe.main([*args, "--piece", str(piece), "--command", "again"]) == 2
     assert len(json.loads((wip / "tiny.json").read_text())["pieces"]) == 1
