@@ -276,6 +276,30 @@ def test_nan_state_resets_that_env_only():
     assert torch.isfinite(env.backend.qpos).all()
 
 
+def test_a_full_reset_starts_random_episode_clocks_only_where_asked():
+    """``random_episode_clock`` (training envs; rsl_rl's init_at_random_ep_len): a reset of every env draws
+    each episode clock in [0, max_episode_steps), so the robots time out on different steps; a partial reset
+    starts its envs at 0, and an env without it (an evaluation's) starts every clock at 0."""
+    env = make_env(num_envs=8, terrain="flat", seed=0, episode_length_s=0.2)  # 10 steps
+    assert not env.random_episode_clock
+    td = env.reset()
+    assert env.episode_step.tolist() == [0] * 8
+    env.random_episode_clock = True
+    td = env.reset()
+    clocks = env.episode_step.clone()
+    assert clocks.min() >= 0 and clocks.max() < env.max_episode_steps and len(set(clocks.tolist())) > 1
+    ends = []
+    for _ in range(env.max_episode_steps):
+        step, td = env.step_and_maybe_reset(td.set("action", torch.zeros(8, 29)))
+        ends.append(step["next", "truncated"].reshape(-1).clone())
+    first = torch.stack(ends).float().argmax(0)  # the step each robot timed out on
+    assert torch.equal(first, env.max_episode_steps - 1 - clocks)
+    # each robot's partial reset started its clock at 0, so max_episode_steps steps later it is back at
+    # its first draw (a partial reset that drew again would land elsewhere)
+    assert torch.equal(env.episode_step, clocks)
+    env.close()
+
+
 def test_an_action_delay_hands_the_backend_the_last_steps_targets():
     """``action_delay_substeps``: the env gives the backend the last step's joint targets to hold first
     (after a reset the stand pose: no last action); without a delay it gives none."""

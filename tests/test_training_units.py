@@ -145,6 +145,15 @@ def test_recipe_flags_build_typed_config():
     assert (r.track_ang_vel.weight, r.track_ang_vel_z.weight, r.track_ang_vel_z.sigma) == (0.0, 2.0, 0.5)
     assert cfg.env == make_config(1, "walk", track_ang_vel=0.0, track_ang_vel_z=2.0,
                                   **{"track_ang_vel_z.sigma": 0.5})
+    assert cfg.init_at_random_ep_len is True  # legged_gym's train.py: learn(init_at_random_ep_len=True)
+    cfg, _ = config_from_args(parse_args(["--init-at-random-ep-len", "false"]))
+    assert cfg.init_at_random_ep_len is False
+    from glad_rl.training.build import make_training_env
+
+    for value in (True, False):  # the training env takes it; a reset of all its envs then draws the clocks
+        env = make_training_env(small_demo_config(num_envs=2, init_at_random_ep_len=value))
+        assert env.random_episode_clock is value
+        env.close()
     with pytest.raises(SystemExit):
         parse_args(["--encoder", "transformer"])
 

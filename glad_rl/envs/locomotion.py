@@ -115,6 +115,11 @@ class G1LocomotionEnv(EnvBase):
         # step_and_maybe_reset resets (the done envs) every step without reading the done flags: on a GPU,
         # where that read is a host sync; on a CPU only when some env is done (torchrl's stream of draws).
         self.branch_free_reset = dev.type != "cpu"
+        # A reset of every env (a run's start, a restart) starts each episode clock at a random step in
+        # [0, max_episode_steps), so the time-outs of envs that started together spread out: rsl_rl's
+        # OnPolicyRunner.learn(init_at_random_ep_len=True), which legged_gym's train.py passes. Training
+        # envs only (make_training_env); off here, so an evaluation's episodes run their full length.
+        self.random_episode_clock = False
         self._gen = torch.Generator(device=dev)
         self._set_seed(seed)
         hi = min(cfg.init_level_max, scene.num_levels - 1)
@@ -316,7 +321,11 @@ class G1LocomotionEnv(EnvBase):
                 new = tensordict.get("terrain_level").reshape(n).to(torch.long)
                 self._check_levels(new, "terrain_level")
                 self.levels = torch.where(mask, new, self.levels)
-            return self._reset_masked(mask)
+            out = self._reset_masked(mask)
+            if self.random_episode_clock and (tensordict is None or "_reset" not in tensordict.keys()):
+                self.episode_step = torch.randint(0, self.max_episode_steps, (n,), device=dev,
+                                                  generator=self._gen)
+            return out
 
     def _reset_masked(self, mask: torch.Tensor) -> TensorDict:
         """Reset the ``mask`` (N,) envs (randomisation, respawn, episode state); outputs of every env."""

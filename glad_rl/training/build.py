@@ -127,7 +127,7 @@ def build_trainer(cfg: TrainConfig, env: EnvBase | None = None, logger: Logger |
 
 def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvBase:
     """``make_env`` for ``cfg`` (its env config ``cfg.env``), with the ten-level ``TerrainCurriculum`` on the
-    curriculum layout.
+    curriculum layout and, with ``cfg.init_at_random_ep_len``, random episode clocks on every full reset.
 
     With ``dist``, rank r builds on its own device (``cuda:LOCAL_RANK``) with seed ``cfg.seed + r``: its
     own terrain layout draw, spawns, commands and curriculum draws.
@@ -141,6 +141,7 @@ def make_training_env(cfg: TrainConfig, dist: Distributed | None = None) -> EnvB
     # check stops the run before the optimiser step (PPOTrainer.train_iteration).
     env = make_env(backend=cfg.backend, num_envs=cfg.num_envs, terrain=cfg.terrain,
                    device=str(dist.device_for(cfg.device)), seed=seed, config=cfg.env, check_action=False)
+    env.random_episode_clock = cfg.init_at_random_ep_len
     if cfg.terrain is None:
         env = CurriculumEnv(env, TerrainCurriculum(env.scene.num_levels, env.scene.tile_size, seed=seed))
     return env

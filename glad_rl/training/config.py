@@ -119,6 +119,9 @@ class TrainConfig:
     # steps_per_env steps and reset all robots at once, which shows in the logged episode lengths; without
     # them a resumed run is exact except that its episodes start fresh.
     exact_resume: bool = False
+    # Each episode clock starts at a random step when all envs (re)start, so envs that started together do
+    # not time out together (rsl_rl's learn(init_at_random_ep_len=True), as legged_gym's train.py runs it).
+    init_at_random_ep_len: bool = True
     logger: str = "csv"
     init_from: str | None = None
     resume: str | None = None

@@ -126,6 +126,10 @@ def parse_args(argv: list[str] | None = None, prog: str = "ppo_glad.py",
     p.add_argument("--exact-resume", action="store_true", default=None,
                    help="restart all episodes after each checkpoint so --resume continues bit-exactly "
                         "(default off: episodes run on; a resumed run is exact except for fresh episodes)")
+    p.add_argument("--init-at-random-ep-len", type=parse_bool, metavar="true|false",
+                   help="start each episode clock at a random step when all envs (re)start, so their "
+                        "time-outs spread out (rsl_rl's init_at_random_ep_len, on in legged_gym) (default "
+                        "true)")
     p.add_argument("--compile-math", action="store_true", default=None,
                    help="torch.compile the env's step math (EnvConfig.compile_math): faster env steps after "
                         "a compile before the first one; docs/BENCHMARKS.md has both (default off)")
