@@ -72,7 +72,8 @@ def _courses(runs: list[CourseRun]) -> list[str]:
 
 
 def _over_seeds(runs: list[CourseRun], value) -> dict[str, dict[str, tuple[float, float, int]]]:
-    """label -> course -> (mean, std over seeds, number of seeds) of ``value(run)``, NaNs left out.
+    """label -> course -> (mean, std over seeds, number of seeds) of ``value(run)`` (a NaN value, a run
+    without robots, makes that mean NaN).
 
     The std is the sample standard deviation over seeds (ddof=1; 0 for a single seed).
     """

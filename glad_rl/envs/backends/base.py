@@ -105,3 +105,10 @@ def check_action_delay(delay: int, substeps: int) -> int:
         raise ValueError(f"action_delay_substeps must be an int in [0, {substeps}) (the substeps of a policy "
                          f"step), got {delay!r}")
     return delay
+
+
+def check_targets(ctrl: torch.Tensor, held: torch.Tensor | None, shape: tuple[int, int]) -> None:
+    """ValueError naming ``ctrl`` or ``held`` (None: not given) unless it has ``shape`` (num_envs, nu)."""
+    for name, value in (("ctrl", ctrl), ("held", held)):
+        if value is not None and tuple(value.shape) != tuple(shape):
+            raise ValueError(f"{name} must have shape {tuple(shape)}, got {tuple(value.shape)}")

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from mujoco import rollout
 
-from glad_rl.envs.backends.base import check_action_delay
+from glad_rl.envs.backends.base import check_action_delay, check_targets
 from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 __all__ = ["MujocoCpuBackend"]
@@ -115,10 +115,7 @@ class MujocoCpuBackend:
     def step(self, ctrl: torch.Tensor, held: torch.Tensor | None = None) -> None:
         """Advance ``substeps`` steps holding ``ctrl`` (num_envs, nu) position targets (rad); the first
         ``action_delay_substeps`` hold ``held`` instead when given (:class:`PhysicsBackend`)."""
-        want = (self.num_envs, self.model.nu)
-        for name, value in (("ctrl", ctrl), ("held", held)):
-            if value is not None and tuple(value.shape) != want:
-                raise ValueError(f"{name} must have shape {want}, got {tuple(value.shape)}")
+        check_targets(ctrl, held, (self.num_envs, self.model.nu))
         self._ctrl[:] = ctrl.detach().to("cpu", torch.float64).numpy()[:, None, :]
         d = self.action_delay_substeps
         if d and held is not None:  # rollout takes a control per substep

@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 import torch
 
-from glad_rl.envs.backends.base import check_action_delay
+from glad_rl.envs.backends.base import check_action_delay, check_targets
 from glad_rl.envs.robots.g1 import TORSO_BODY, terrain_pair_ids
 
 try:
@@ -242,10 +242,7 @@ class MujocoWarpBackend:
     def step(self, ctrl: torch.Tensor, held: torch.Tensor | None = None) -> None:
         """Advance ``substeps`` physics steps holding ``ctrl`` (num_envs, nu): position targets (rad); the
         first ``action_delay_substeps`` hold ``held`` instead when given (:class:`PhysicsBackend`)."""
-        for name, value in (("ctrl", ctrl), ("held", held)):
-            if value is not None and value.shape != self._ctrl.shape:
-                raise ValueError(f"{name} must have shape {tuple(self._ctrl.shape)}, "
-                                 f"got {tuple(value.shape)}")
+        check_targets(ctrl, held, self._ctrl.shape)
         if self.action_delay_substeps and held is not None:
             self._ctrl.copy_(held)
             self._run(self._held_substeps)
